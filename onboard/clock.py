@@ -1,0 +1,66 @@
+"""Clocks own all waiting: the runtime never calls asyncio.sleep / time.time directly.
+
+`RealClock` follows wall time; `SimClock` runs simulated time `speedup` times faster than
+real time (speedup=inf jumps straight to the next deadline).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from abc import ABC, abstractmethod
+
+
+class Clock(ABC):
+    """Source of time and of waiting for the runtime, vehicles and simulators."""
+
+    @abstractmethod
+    def now(self) -> float:
+        """Seconds since an arbitrary epoch (simulated seconds for SimClock)."""
+
+    @abstractmethod
+    async def sleep(self, seconds: float) -> None:
+        """Wait `seconds` of this clock's time."""
+
+    def monotonic_wall(self) -> float:
+        """Real wall time, for measuring loop lag and latencies whatever the clock."""
+        return time.perf_counter()
+
+
+class RealClock(Clock):
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(max(0.0, seconds))
+
+
+class SimClock(Clock):
+    """Simulated time that advances `speedup` x faster than the wall clock.
+
+    Simulated time is derived from wall time, so tasks that wait on it interleave as they
+    would in real time. With speedup=inf every sleep returns after one event-loop turn and
+    advances time by exactly the requested amount (deterministic, for tests).
+    """
+
+    def __init__(self, speedup: float = 1.0, start: float = 0.0) -> None:
+        if not speedup > 0:
+            raise ValueError(f"speedup must be > 0, got {speedup}")
+        self.speedup = speedup
+        self._t0_wall = time.perf_counter()
+        self._t0_sim = start
+        self._virtual = start
+
+    def now(self) -> float:
+        if math.isinf(self.speedup):
+            return self._virtual
+        return self._t0_sim + (time.perf_counter() - self._t0_wall) * self.speedup
+
+    async def sleep(self, seconds: float) -> None:
+        seconds = max(0.0, seconds)
+        if math.isinf(self.speedup):
+            self._virtual += seconds
+            await asyncio.sleep(0)
+            return
+        await asyncio.sleep(seconds / self.speedup)
