@@ -21,9 +21,14 @@ BORDER_PX = 2  # the outer 2-px frame border is obstacle: never observed
 
 
 def cell_centres_px(n: int = GRID_N, frame_px: int = FRAME_PX) -> np.ndarray:
-    """Cell-centre pixel coordinate on one axis, exactly as the reference: linspace, rounded to int."""
+    """Cell-centre pixel coordinate on one axis, exactly the reference's values.
+
+    The published centres (11, 32, 53, 75, ..., 479, 500) are linspace(half, (frame_px - 1) - half)
+    rounded: the reference spaces them over pixel *indices* 0..511, not over 0..512, so the plain
+    linspace(half, frame_px - half) would give 139 instead of 138 at index 6 and 501 at the end.
+    """
     half = 0.5 * frame_px / n
-    return np.round(np.linspace(half, frame_px - half, n)).astype(np.int64)
+    return np.round(np.linspace(half, (frame_px - 1) - half, n)).astype(np.int64)
 
 
 CELL_CENTRES = cell_centres_px()
