@@ -1,0 +1,70 @@
+"""`searchtta` command line: one sub-command per module, registered below.
+
+Each command module exposes `register(subparsers)`, which adds its parser and sets
+`func=callable(args) -> int`. Errors meant for the user raise `UserError`: printed as one
+line, exit code 2, no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (module path, sub-command) - imported lazily so `searchtta --help` stays fast.
+COMMANDS: list[tuple[str, str]] = [
+    ("onboard.runtime.cli", "run"),
+    ("onboard.bench.cli", "bench"),
+    ("export.cli", "export"),
+    ("onboard.vision.profile_cli", "profile"),
+    ("onboard.vehicle.sitl_lite.cli", "sitl-lite"),
+]
+
+
+class UserError(Exception):
+    """Bad input from the user: reported as a one-line message, exit code 2."""
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="searchtta",
+        description=(
+            "Onboard runtime for autonomous visual search (Search-TTA). "
+            "Run `searchtta COMMAND --help` for each command."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name, name in COMMANDS:
+        if only is not None and name != only:
+            sub.add_parser(name, help="(see `searchtta %s --help`)" % name, add_help=False)
+            continue
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and module_name.startswith(exc.name):
+                continue  # command not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only=first if first in {n for _, n in COMMANDS} else None)
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0 if not argv else 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"searchtta {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"searchtta {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
