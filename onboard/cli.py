@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from onboard.errors import UserError
+
 # (module path, sub-command) - imported lazily so `searchtta --help` stays fast.
 COMMANDS: list[tuple[str, str]] = [
     ("onboard.runtime.cli", "run"),
@@ -19,10 +21,6 @@ COMMANDS: list[tuple[str, str]] = [
     ("onboard.vision.profile_cli", "profile"),
     ("onboard.vehicle.sitl_lite.cli", "sitl-lite"),
 ]
-
-
-class UserError(Exception):
-    """Bad input from the user: reported as a one-line message, exit code 2."""
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
