@@ -34,7 +34,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name, name in COMMANDS:
         if only is not None and name != only:
-            sub.add_parser(name, help="(see `searchtta %s --help`)" % name, add_help=False)
+            sub.add_parser(name, help=f"(see `searchtta {name} --help`)", add_help=False)
             continue
         try:
             module = importlib.import_module(module_name)
