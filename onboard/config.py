@@ -1,0 +1,450 @@
+"""Typed, validated configuration: device profiles (profiles/*.yaml) and missions (mission YAML).
+
+Every field is checked when the file is read; a bad value raises `UserError` with one line that
+names the file and the field, e.g. ``mission.yaml: budget: must be a positive integer, got -3``.
+Relative paths in a mission are resolved against the mission file's directory.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from onboard.errors import UserError
+
+PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
+DEFAULT_PROFILE = "cpu-default"
+EXECUTION_PROVIDERS = ("CPUExecutionProvider", "CUDAExecutionProvider", "TensorrtExecutionProvider")
+PLANNER_NAMES = ("lawnmower", "is", "greedy")
+QUERY_KINDS = ("embedding", "image", "text", "sound")
+
+
+class ConfigError(UserError):
+    """A config file is malformed: one line naming the file and the field."""
+
+
+class _Section:
+    """Reads one mapping from a config file and reports errors as `file: dotted.key: reason`."""
+
+    def __init__(self, data: Any, where: str, prefix: str = "") -> None:
+        self.where, self.prefix = where, prefix
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise self.error(
+                prefix.rstrip(".") or "(top level)", f"must be a mapping, got {type(data).__name__}"
+            )
+        self.data = data
+        self.used: set[str] = set()
+
+    def error(self, key: str, reason: str) -> ConfigError:
+        return ConfigError(f"{self.where}: {self.prefix}{key}: {reason}")
+
+    def _get(self, key: str, default: Any, required: bool) -> Any:
+        self.used.add(key)
+        if key not in self.data or self.data[key] is None:
+            if required:
+                raise self.error(key, "is required")
+            return default
+        return self.data[key]
+
+    def sub(self, key: str) -> _Section:
+        return _Section(self._get(key, {}, False), self.where, f"{self.prefix}{key}.")
+
+    def has(self, key: str) -> bool:
+        return self.data.get(key) is not None
+
+    def num(self, key: str, default: float | None = None, *, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False, required: bool = False) -> float | None:  # fmt: skip
+        v = self._get(key, default, required)
+        if v is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(key, f"must be a finite number, got {v!r}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise self.error(key, f"must be {'>' if lo_open else '>='} {lo}, got {v!r}")
+        if hi is not None and v > hi:
+            raise self.error(key, f"must be <= {hi}, got {v!r}")
+        return float(v)
+
+    def pos_int(self, key: str, default: int | None = None, required: bool = False) -> int | None:
+        v = self._get(key, default, required)
+        if v is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            raise self.error(key, f"must be a positive integer, got {v!r}")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self._get(key, default, False)
+        if not isinstance(v, bool):
+            raise self.error(key, f"must be true or false, got {v!r}")
+        return v
+
+    def text(self, key: str, default: str | None = None, *, choices: tuple[str, ...] | None = None,
+             required: bool = False) -> str | None:  # fmt: skip
+        v = self._get(key, default, required)
+        if v is None:
+            return None
+        if not isinstance(v, str) or not v:
+            raise self.error(key, f"must be a non-empty string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise self.error(key, f"must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
+    def path(self, key: str, base: Path, *, must_exist: bool = True, required: bool = False) -> Path | None:
+        v = self.text(key, required=required)
+        if v is None:
+            return None
+        p = Path(v).expanduser()
+        p = p if p.is_absolute() else (base / p)
+        if must_exist and not p.exists():
+            raise self.error(key, f"file not found: {p}")
+        return p.resolve() if must_exist else p
+
+    def check_unknown(self) -> None:
+        extra = sorted(set(map(str, self.data)) - self.used)
+        if extra:
+            raise self.error(extra[0], "unknown key (check the spelling)")
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(f"{path.name}: invalid YAML{at}: {problem}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Device profiles
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TTAProfile:
+    period_steps: int = 20  # reference trigger: every 20 steps, or after a positive
+    deadline_s: float = 5.0  # real (wall) seconds an update may take before it is dropped
+    scope: str = "head"  # which parameters are adapted: "head" (last blocks) or "full"
+
+
+@dataclass(frozen=True)
+class DeviceProfile:
+    name: str
+    execution_provider: str = "CPUExecutionProvider"
+    precision: str = "fp32"
+    threads: int = 2
+    tta: TTAProfile = field(default_factory=TTAProfile)
+    expected_latency_s: dict[str, float] = field(default_factory=dict)
+    latency_source: str = ""
+    path: Path | None = None
+
+
+def load_profile(name_or_path: str | Path) -> DeviceProfile:
+    """A profile by name (profiles/<name>.yaml) or by file path."""
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml"):
+        p = PROFILES_DIR / f"{name_or_path}.yaml"
+        if not p.exists():
+            known = ", ".join(sorted(q.stem for q in PROFILES_DIR.glob("*.yaml"))) or "none"
+            raise ConfigError(f"unknown device profile {name_or_path!r} (known: {known})")
+    s = _Section(_read_yaml(p), p.name)
+    t = s.sub("tta")
+    tta = TTAProfile(
+        period_steps=t.pos_int("period_steps", 20),
+        deadline_s=t.num("deadline_s", 5.0, lo=0.0, lo_open=True),
+        scope=t.text("scope", "head", choices=("head", "full")),
+    )
+    t.check_unknown()
+    lat = s.sub("expected_latency_s")
+    latencies = {str(k): lat.num(str(k), lo=0.0) for k in lat.data}
+    profile = DeviceProfile(
+        name=s.text("name", required=True),
+        execution_provider=s.text("execution_provider", "CPUExecutionProvider", choices=EXECUTION_PROVIDERS),
+        precision=s.text("precision", "fp32", choices=("fp32", "fp16", "int8")),
+        threads=s.pos_int("threads", 2),
+        tta=tta,
+        expected_latency_s=latencies,
+        latency_source=s.text("latency_source", ""),
+        path=p,
+    )
+    s.check_unknown()
+    return profile
+
+
+# --------------------------------------------------------------------------------------------
+# Missions
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AreaConfig:
+    """The search area: a GeoTIFF (needs the optional `rasterio` extra) or an image plus bounds."""
+
+    image: Path | None = None
+    bounds: dict[str, float] | None = None  # min_lat, max_lat, min_lon, max_lon
+    geotiff: Path | None = None
+
+
+@dataclass(frozen=True)
+class QueryConfig:
+    kind: str  # embedding | image | text | sound
+    path: Path | None = None
+    text: str | None = None
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    altitude_m: float = 60.0
+    speed_m_s: float = 12.0
+    arrival_radius_m: float = 3.0
+    arrival_timeout_s: float = 120.0  # clock seconds to reach a cell before the vehicle counts as stuck
+    ready_timeout_s: float = 60.0
+    takeoff_timeout_s: float = 120.0
+
+
+@dataclass(frozen=True)
+class TTAConfig:
+    enabled: bool = True
+    period_steps: int | None = None  # None: from the device profile
+    deadline_s: float | None = None  # None: from the device profile (real seconds)
+    on_positive: bool = True
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    battery_reserve_pct: float = 20.0
+    geofence_margin_m: float = 30.0
+    max_altitude_m: float = 120.0
+    link_timeout_s: float = 3.0
+    planner_stall_s: float = 5.0  # real seconds a planner call may take
+    hold_before_rtl_s: float = 5.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Pinhole intrinsics of the detector's camera (pixels); nadir mount, image top = vehicle nose."""
+
+    fx: float = 800.0
+    fy: float = 800.0
+    cx: float = 640.0
+    cy: float = 360.0
+
+
+@dataclass(frozen=True)
+class DetectionsConfig:
+    source: str = "sim"  # sim: reference sensor over known targets; udp: external detector
+    udp_port: int = 14600
+    min_confidence: float = 0.5
+    dedupe_radius_m: float = 5.0
+    camera: CameraConfig = field(default_factory=CameraConfig)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    targets: tuple[tuple[float, float], ...] = ()  # ground truth [row, col] px, for the sim sensor
+    speedup: float = 50.0
+    battery_endurance_min: float = 60.0
+    climb_rate_m_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    name: str
+    area: AreaConfig
+    query: QueryConfig
+    bundle: Path | None  # model bundle directory; None: the compact bundle shipped with the package
+    planner: str = "is"
+    budget: int = 256
+    start_cell: tuple[int, int] | None = None
+    seed: int = 0
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    tta: TTAConfig = field(default_factory=TTAConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    detections: DetectionsConfig = field(default_factory=DetectionsConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    profile: str = DEFAULT_PROFILE
+    output_dir: Path = Path("runs/mission")
+    source: Path | None = None  # the mission file itself
+
+
+def _cell(s: _Section, key: str) -> tuple[int, int] | None:
+    v = s._get(key, None, False)
+    if v is None:
+        return None
+    if not (
+        isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
+    ):
+        raise s.error(key, f"must be [row, col] integers, got {v!r}")
+    if not all(0 <= x < 24 for x in v):
+        raise s.error(key, f"must lie in the 24x24 grid (0..23), got {v!r}")
+    return int(v[0]), int(v[1])
+
+
+def _targets(s: _Section, base: Path) -> tuple[tuple[float, float], ...]:
+    if s.has("targets") and s.has("targets_file"):
+        raise s.error("targets", "give either targets or targets_file, not both")
+    raw = s._get("targets", None, False)
+    if s.has("targets_file"):
+        p = s.path("targets_file", base)
+        try:
+            import json
+
+            raw = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise s.error("targets_file", f"cannot read JSON targets: {exc}") from None
+        raw = raw.get("targets") if isinstance(raw, dict) else raw
+    if raw is None:
+        return ()
+    ok = isinstance(raw, list) and all(
+        isinstance(t, list) and len(t) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                      and math.isfinite(x) and 0 <= x < 512 for x in t)
+        for t in raw
+    )  # fmt: skip
+    if not ok:
+        raise s.error("targets", "must be a list of [row, col] pixel positions in 0..511")
+    return tuple((float(r), float(c)) for r, c in raw)
+
+
+def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
+    """Validate a mission mapping (as read from YAML). `base` resolves relative paths."""
+    s = _Section(data, where)
+    a = s.sub("area")
+    if a.has("geotiff") == a.has("image"):
+        raise a.error("image", "give either area.geotiff or area.image with area.bounds")
+    bounds = None
+    if a.has("image"):
+        b = a.sub("bounds")
+        if not a.has("bounds"):
+            raise a.error("bounds", "is required with area.image (min_lat, max_lat, min_lon, max_lon)")
+        bounds = {k: b.num(k, required=True) for k in ("min_lat", "max_lat", "min_lon", "max_lon")}
+        b.check_unknown()
+        if not (-90 <= bounds["min_lat"] < bounds["max_lat"] <= 90):
+            raise b.error("max_lat", "need -90 <= min_lat < max_lat <= 90")
+        if not (-180 <= bounds["min_lon"] < bounds["max_lon"] <= 180):
+            raise b.error("max_lon", "need -180 <= min_lon < max_lon <= 180")
+    area = AreaConfig(image=a.path("image", base), bounds=bounds, geotiff=a.path("geotiff", base))
+    a.check_unknown()
+
+    q = s.sub("query")
+    given = [k for k in QUERY_KINDS if q.has(k)]
+    if len(given) != 1:
+        raise q.error("embedding", f"give exactly one of {', '.join(QUERY_KINDS)}, got {given or 'none'}")
+    kind = given[0]
+    query = (
+        QueryConfig(kind=kind, text=q.text("text"))
+        if kind == "text"
+        else QueryConfig(kind, q.path(kind, base))
+    )
+    q.check_unknown()
+
+    m = s.sub("model")
+    bundle = m.path("bundle", base)
+    m.check_unknown()
+
+    f = s.sub("flight")
+    flight = FlightConfig(
+        altitude_m=f.num("altitude_m", 60.0, lo=0.0, lo_open=True),
+        speed_m_s=f.num("speed_m_s", 12.0, lo=0.0, lo_open=True, hi=30.0),
+        arrival_radius_m=f.num("arrival_radius_m", 3.0, lo=0.0, lo_open=True),
+        arrival_timeout_s=f.num("arrival_timeout_s", 120.0, lo=0.0, lo_open=True),
+        ready_timeout_s=f.num("ready_timeout_s", 60.0, lo=0.0, lo_open=True),
+        takeoff_timeout_s=f.num("takeoff_timeout_s", 120.0, lo=0.0, lo_open=True),
+    )
+    f.check_unknown()
+
+    t = s.sub("tta")
+    tta = TTAConfig(
+        enabled=t.boolean("enabled", True),
+        period_steps=t.pos_int("period_steps"),
+        deadline_s=t.num("deadline_s", lo=0.0, lo_open=True),
+        on_positive=t.boolean("on_positive", True),
+    )
+    t.check_unknown()
+
+    sf = s.sub("safety")
+    safety = SafetyConfig(
+        battery_reserve_pct=sf.num("battery_reserve_pct", 20.0, lo=0.0, hi=100.0),
+        geofence_margin_m=sf.num("geofence_margin_m", 30.0, lo=0.0),
+        max_altitude_m=sf.num("max_altitude_m", 120.0, lo=0.0, lo_open=True),
+        link_timeout_s=sf.num("link_timeout_s", 3.0, lo=0.0, lo_open=True),
+        planner_stall_s=sf.num("planner_stall_s", 5.0, lo=0.0, lo_open=True),
+        hold_before_rtl_s=sf.num("hold_before_rtl_s", 5.0, lo=0.0),
+    )
+    sf.check_unknown()
+    if flight.altitude_m > safety.max_altitude_m:
+        raise f.error("altitude_m", f"must be <= safety.max_altitude_m ({safety.max_altitude_m:g}), "
+                                    f"got {flight.altitude_m:g}")  # fmt: skip
+
+    d = s.sub("detections")
+    c = d.sub("camera")
+    camera = CameraConfig(**{k: c.num(k, getattr(CameraConfig, k), lo=0.0, lo_open=k.startswith("f"))
+                             for k in ("fx", "fy", "cx", "cy")})  # fmt: skip
+    c.check_unknown()
+    port = d._get("udp_port", 14600, False)
+    if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+        raise d.error("udp_port", f"must be a port number 1..65535, got {port!r}")
+    detections = DetectionsConfig(
+        source=d.text("source", "sim", choices=("sim", "udp")),
+        udp_port=port,
+        min_confidence=d.num("min_confidence", 0.5, lo=0.0, hi=1.0),
+        dedupe_radius_m=d.num("dedupe_radius_m", 5.0, lo=0.0),
+        camera=camera,
+    )
+    d.check_unknown()
+
+    si = s.sub("sim")
+    sim = SimConfig(
+        targets=_targets(si, base),
+        speedup=si.num("speedup", 50.0, lo=0.0, lo_open=True),
+        battery_endurance_min=si.num("battery_endurance_min", 60.0, lo=0.0, lo_open=True),
+        climb_rate_m_s=si.num("climb_rate_m_s", 3.0, lo=0.0, lo_open=True),
+    )
+    si.used.add("targets_file")
+    si.check_unknown()
+
+    seed = s._get("seed", 0, False)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise s.error("seed", f"must be an integer, got {seed!r}")
+    name = s.text("name", Path(where).stem)
+    out = Path(s.text("output_dir", f"runs/{name}")).expanduser()
+    cfg = MissionConfig(
+        name=name,
+        area=area,
+        query=query,
+        bundle=bundle,
+        planner=s.text("planner", "is", choices=PLANNER_NAMES),
+        budget=s.pos_int("budget", 256),
+        start_cell=_cell(s, "start_cell"),
+        seed=seed,
+        flight=flight,
+        tta=tta,
+        safety=safety,
+        detections=detections,
+        sim=sim,
+        profile=s.text("profile", DEFAULT_PROFILE),
+        output_dir=out,
+    )
+    s.check_unknown()
+    return cfg
+
+
+def load_mission(path: str | Path) -> MissionConfig:
+    """Read and validate a mission YAML file (raises ConfigError with a one-line reason)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"mission file not found: {path}")
+    cfg = parse_mission(_read_yaml(path), path.name, path.resolve().parent)
+    return _replace(cfg, source=path.resolve())
+
+
+def _replace(cfg: MissionConfig, **changes: Any) -> MissionConfig:
+    import dataclasses
+
+    return dataclasses.replace(cfg, **changes)

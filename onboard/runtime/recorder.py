@@ -1,0 +1,76 @@
+"""Recording: the JSON-lines event log and the per-step checkpoint used by --resume.
+
+The event log is appended and flushed line by line, so a killed mission keeps every event up
+to the kill. The checkpoint is rewritten after every step atomically (temp file + os.replace):
+it always holds a complete, consistent state, never a half-written one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from onboard.clock import Clock
+
+CHECKPOINT = "checkpoint.json"
+EVENTS = "events.jsonl"
+CHECKPOINT_VERSION = 1
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, tuple):
+        return list(v)
+    return v
+
+
+class EventLog:
+    def __init__(self, path: Path, clock: Clock) -> None:
+        self.path, self.clock = Path(path), clock
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = self.path.open("a", encoding="utf-8")
+        self._t0 = time.time()
+
+    def __call__(self, event: str, **fields: Any) -> None:
+        rec = {"event": event, "wall": round(time.time(), 4), "t": round(self.clock.now(), 3)}
+        rec.update({k: _jsonable(v) for k, v in fields.items()})
+        self._fh.write(json.dumps(rec, default=_jsonable) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", encoding="utf-8") as fh:
+        json.dump(data, fh, default=_jsonable)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def read_checkpoint(out_dir: Path) -> dict | None:
+    p = Path(out_dir) / CHECKPOINT
+    if not p.exists():
+        return None
+    try:
+        data = json.loads(p.read_text())
+    except ValueError as exc:
+        from onboard.errors import UserError
+
+        raise UserError(f"{p}: checkpoint unreadable ({exc}); cannot resume") from None
+    if data.get("version") != CHECKPOINT_VERSION:
+        from onboard.errors import UserError
+
+        raise UserError(f"{p}: checkpoint version {data.get('version')!r} not supported")
+    return data

@@ -1,0 +1,113 @@
+"""Safety: the geofence gate on every command and the telemetry watch that triggers reactions.
+
+Every position the runtime commands goes through `Geofence.check` (search area plus a margin,
+altitude limit): a command outside is never sent. `TelemetryWatch` samples the vehicle's
+latest-value telemetry on the mission clock, keeps the track and the flight statistics, and
+raises a reason (low battery, link lost, geofence breach) that the mission loop reacts to.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass, field
+
+from onboard.clock import Clock
+from onboard.config import SafetyConfig
+from onboard.core.grid import GeoGrid
+from onboard.vehicle.base import GeoPoint, Vehicle
+
+WATCH_PERIOD_S = 0.5  # clock seconds between telemetry samples
+
+
+class GeofenceViolation(RuntimeError):
+    """A position outside the search area plus margin, or above the altitude limit."""
+
+
+class Geofence:
+    def __init__(self, grid: GeoGrid, margin_m: float, max_altitude_m: float) -> None:
+        self.grid, self.margin_m, self.max_altitude_m = grid, margin_m, max_altitude_m
+        corners = [grid.latlon_to_local(lat, lon) for lat, lon in grid.bounds.polygon()]
+        es, ns = [c[0] for c in corners], [c[1] for c in corners]
+        self.east = (min(es) - margin_m, max(es) + margin_m)
+        self.north = (min(ns) - margin_m, max(ns) + margin_m)
+
+    def violation(self, p: GeoPoint) -> str | None:
+        """Why `p` is outside the fence, or None."""
+        if p.rel_alt_m > self.max_altitude_m:
+            return f"altitude {p.rel_alt_m:.1f} m above the limit {self.max_altitude_m:.1f} m"
+        e, n = self.grid.latlon_to_local(p.lat, p.lon)
+        if not (self.east[0] <= e <= self.east[1] and self.north[0] <= n <= self.north[1]):
+            return f"({p.lat:.6f}, {p.lon:.6f}) outside the search area plus {self.margin_m:g} m"
+        return None
+
+    def check(self, p: GeoPoint) -> None:
+        why = self.violation(p)
+        if why is not None:
+            raise GeofenceViolation(why)
+
+    def polygon(self) -> list[tuple[float, float]]:
+        """The fence as (lat, lon) vertices, for uploading to the flight controller."""
+        (e0, e1), (n0, n1) = self.east, self.north
+        return [self.grid.local_to_latlon(e, n) for e, n in ((e0, n1), (e1, n1), (e1, n0), (e0, n0))]
+
+
+@dataclass
+class FlightStats:
+    flight_time_s: float = 0.0
+    distance_m: float = 0.0
+    min_battery_pct: float | None = None
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, lat, lon, alt
+
+
+class TelemetryWatch:
+    """Samples telemetry every WATCH_PERIOD_S clock seconds; sets `tripped` with a reason."""
+
+    def __init__(self, vehicle: Vehicle, clock: Clock, cfg: SafetyConfig, fence: Geofence,
+                 stats: FlightStats | None = None, log=None) -> None:  # fmt: skip
+        self.vehicle, self.clock, self.cfg, self.fence = vehicle, clock, cfg, fence
+        self.stats = stats or FlightStats()
+        self.log = log or (lambda *a, **k: None)
+        self.tripped = asyncio.Event()
+        self.reason: str | None = None
+        self.detail = ""
+        self.armed_checks = False  # battery / fence checks only once the mission is flying
+        self._last: tuple[float, float, float, float] | None = None
+
+    def trip(self, reason: str, detail: str) -> None:
+        if self.reason is None:
+            self.reason, self.detail = reason, detail
+            self.log("safety", reason=reason, detail=detail)
+            self.tripped.set()
+
+    def sample(self) -> None:
+        tel = self.vehicle.telemetry()
+        now = self.clock.now()
+        if not tel.connected or now - tel.stamp > self.cfg.link_timeout_s:
+            self.trip("link_lost", f"no telemetry for {now - tel.stamp:.1f} s")
+            return
+        pos = tel.position
+        if pos is not None:
+            point = (now, pos.lat, pos.lon, pos.rel_alt_m)
+            if self._last is not None and tel.in_air:
+                self.stats.flight_time_s += now - self._last[0]
+                self.stats.distance_m += self.fence.grid.distance_m(self._last[1:3], point[1:3])
+            if self._last is None or now - self.stats.track[-1][0] >= 2.0:
+                self.stats.track.append(point)
+            self._last = point
+        if tel.battery_pct is not None:
+            b = self.stats.min_battery_pct
+            self.stats.min_battery_pct = tel.battery_pct if b is None else min(b, tel.battery_pct)
+        if not self.armed_checks:
+            return
+        if tel.battery_pct is not None and tel.battery_pct < self.cfg.battery_reserve_pct:
+            self.trip(
+                "low_battery",
+                f"battery {tel.battery_pct:.1f} % below reserve {self.cfg.battery_reserve_pct:g} %",
+            )
+        elif pos is not None and tel.in_air and (why := self.fence.violation(pos)) is not None:
+            self.trip("geofence_breach", why)
+
+    async def run(self) -> None:
+        while True:
+            self.sample()
+            await self.clock.sleep(WATCH_PERIOD_S)

@@ -1,0 +1,189 @@
+"""TTA scheduling with deadline and fallback: the loop never waits for an update.
+
+Every `period_steps` steps, or after a step that found a target, the scheduler submits an update
+with all measurements so far to a single worker thread. The planner keeps the last corrected map
+until a new one has arrived in time and passed the guard. An update that misses the deadline
+(real seconds, measured from submission), raises, or fails the guard is dropped and logged, and
+the last corrected map stays in use. Only one update runs at a time: a trigger while one is
+running is deferred to the first step after it finishes (the update then carries all samples).
+
+A thread, not a process, because the torch / onnxruntime kernels release the GIL, the model
+stays loaded once, and samples and maps are small. A late update cannot be killed inside a
+thread: its result is discarded when it eventually returns, and the worker counts as busy.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+Sample = tuple[tuple[int, int], int]  # (cell, new targets found on the step that reached it)
+MapUpdate = Callable[[list[Sample], int], np.ndarray]
+Log = Callable[..., None]
+
+
+def check_planner_map(m: object, n: int = 24) -> str | None:
+    """Why a map may not replace the planner map, or None if it may."""
+    try:
+        from onboard.core.scoremap import map_is_valid  # the shared guard, once it exists
+    except ImportError:
+        map_is_valid = None
+    arr = np.asarray(m, dtype=np.float64) if isinstance(m, np.ndarray) else None
+    if arr is None:
+        return f"not an array ({type(m).__name__})"
+    if arr.shape != (n, n):
+        return f"shape {arr.shape}, expected ({n}, {n})"
+    if not np.all(np.isfinite(arr)):
+        return "contains NaN or inf"
+    if arr.min() < -1e-6 or arr.max() > 1 + 1e-6:
+        return f"values outside [0, 1] ({arr.min():.3g}..{arr.max():.3g})"
+    if float(arr.max() - arr.min()) < 1e-9:
+        return "constant map (no information)"
+    if map_is_valid is not None and not map_is_valid(arr):
+        return "rejected by core.scoremap.map_is_valid"
+    return None
+
+
+@dataclass
+class _Job:
+    id: int
+    step: int
+    n_samples: int
+    t_submit: float
+    missed_deadline: bool = False
+    deadline_handle: asyncio.TimerHandle | None = None
+
+
+@dataclass
+class TTAStats:
+    submitted: int = 0
+    completed: int = 0
+    applied: int = 0
+    fallbacks: int = 0
+    fallback_reasons: dict[str, int] = field(default_factory=dict)
+    deferred: int = 0
+    latencies_s: list[float] = field(default_factory=list)
+
+    def report(self) -> dict:
+        lat = self.latencies_s
+        return {
+            "tta_submitted": self.submitted,
+            "tta_updates_applied": self.applied,
+            "tta_fallbacks": self.fallbacks,
+            "tta_fallback_reasons": dict(self.fallback_reasons),
+            "tta_deferred": self.deferred,
+            "tta_latency_mean_s": float(np.mean(lat)) if lat else None,
+            "tta_latency_max_s": float(np.max(lat)) if lat else None,
+        }
+
+
+class TTAScheduler:
+    def __init__(
+        self,
+        update: MapUpdate,
+        period_steps: int,
+        deadline_s: float,
+        log: Log,
+        on_positive: bool = True,
+        n: int = 24,
+        last_submit_step: int = 0,
+    ) -> None:
+        self.update, self.period_steps, self.deadline_s = update, period_steps, deadline_s
+        self.on_positive, self.n, self.log = on_positive, n, log
+        self.stats = TTAStats()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tta-worker")
+        self._running: asyncio.Future | None = None
+        self._job: _Job | None = None
+        self._ready: tuple[_Job, np.ndarray] | None = None
+        self._deferred = False
+        self._next_id = 0
+        self.last_submit_step = last_submit_step
+
+    @property
+    def busy(self) -> bool:
+        return self._running is not None and not self._running.done()
+
+    def on_step(self, step: int, samples: Sequence[Sample], positive: bool) -> None:
+        """Called after every step's measurement: submit an update if one is due."""
+        due = (positive and self.on_positive) or step - self.last_submit_step >= self.period_steps
+        if not (due or self._deferred):
+            return
+        if self.busy:
+            if due and not self._deferred:
+                self.stats.deferred += 1
+                self.log("tta_deferred", step=step, reason="worker busy")
+            self._deferred = True
+            return
+        self._submit(step, list(samples))
+
+    def take_new_map(self, step: int) -> np.ndarray | None:
+        """The newest guarded map, once, at a step boundary (None if nothing new)."""
+        if self._ready is None:
+            return None
+        job, m = self._ready
+        self._ready = None
+        self.stats.applied += 1
+        self.log("tta_applied", job=job.id, submitted_step=job.step, applied_step=step,
+                 staleness_steps=step - job.step)  # fmt: skip
+        return m
+
+    async def close(self) -> None:
+        """Stop accepting work; a running update is left to finish in its thread (not awaited)."""
+        self._executor.shutdown(wait=False, cancel_futures=True)
+
+    # internals -------------------------------------------------------------------------------
+    def _submit(self, step: int, samples: list[Sample]) -> None:
+        loop = asyncio.get_running_loop()
+        job = _Job(self._next_id, step, len(samples), time.perf_counter())
+        self._next_id += 1
+        self._deferred = False
+        self.last_submit_step = step
+        self.stats.submitted += 1
+        self.log("tta_submitted", job=job.id, step=step, samples=len(samples))
+        fut = loop.run_in_executor(self._executor, self.update, samples, step)
+        job.deadline_handle = loop.call_later(self.deadline_s, self._on_deadline, job, fut)
+        fut.add_done_callback(lambda f: self._on_done(job, f))
+        self._running, self._job = fut, job
+
+    def _fallback(self, job: _Job, reason: str, latency_s: float, detail: str = "") -> None:
+        self.stats.fallbacks += 1
+        self.stats.fallback_reasons[reason] = self.stats.fallback_reasons.get(reason, 0) + 1
+        self.log("tta_fallback", job=job.id, step=job.step, reason=reason, latency_s=round(latency_s, 4),
+                 detail=detail[:200])  # fmt: skip
+
+    def _on_deadline(self, job: _Job, fut: asyncio.Future) -> None:
+        if not fut.done():
+            job.missed_deadline = True
+            self._fallback(job, "deadline", time.perf_counter() - job.t_submit,
+                           f"no result within {self.deadline_s:g} s; last corrected map kept")  # fmt: skip
+
+    def _on_done(self, job: _Job, fut: asyncio.Future) -> None:
+        latency = time.perf_counter() - job.t_submit
+        if job.deadline_handle is not None:
+            job.deadline_handle.cancel()
+        if fut.cancelled():
+            return
+        if job.missed_deadline:
+            self.log("tta_late_result_discarded", job=job.id, latency_s=round(latency, 4))
+            return
+        exc = fut.exception()
+        if exc is not None:
+            self._fallback(job, "error", latency, f"{type(exc).__name__}: {exc}")
+            return
+        if latency > self.deadline_s:  # finished after the deadline but before its timer ran
+            self._fallback(job, "deadline", latency, "result arrived after the deadline")
+            return
+        result = fut.result()
+        why = check_planner_map(result, self.n)
+        if why is not None:
+            self._fallback(job, "guard", latency, why)
+            return
+        self.stats.completed += 1
+        self.stats.latencies_s.append(latency)
+        self.log("tta_completed", job=job.id, step=job.step, latency_s=round(latency, 4))
+        self._ready = (job, np.asarray(result, dtype=np.float64).copy())
