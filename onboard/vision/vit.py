@@ -262,27 +262,9 @@ class ClipVisionTransformer(nn.Module):
         tokens: (B, num_tokens, hidden), or (num_tokens, hidden) for one image (output then 2-D).
         query_index: optional 1-D patch indices (0-based, row-major, CLS excluded) to compute.
         """
-        unbatched = tokens.ndim == 2
-        x = tokens.unsqueeze(0) if unbatched else tokens
-        if x.ndim != 3 or tuple(x.shape[1:]) != (self.config.num_tokens, self.config.hidden_size):
-            raise ValueError(
-                f"tokens must be (B, {self.config.num_tokens}, {self.config.hidden_size}), got {tuple(tokens.shape)}"
-            )
-        head_layers = self.layers[self.split_block :]
-        for layer in head_layers[:-1]:
-            x = layer(x)
-        if query_index is None:
-            x = head_layers[-1](x)[:, 1:]  # drop CLS
-        else:
-            query_index = torch.as_tensor(query_index, dtype=torch.long, device=x.device)
-            if query_index.ndim != 1 or (
-                query_index.numel()
-                and not 0 <= int(query_index.min()) <= int(query_index.max()) < self.config.num_patches
-            ):
-                raise ValueError(f"query_index must be 1-D patch indices in [0, {self.config.num_patches})")
-            x = head_layers[-1](x, query_index=query_index + 1)  # +1: token 0 is CLS
-        out = F.normalize(self.visual_projection(x), dim=-1)
-        return out[0] if unbatched else out
+        return _run_head(
+            self.config, list(self.layers[self.split_block :]), self.visual_projection, tokens, query_index
+        )
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         return self.forward_head(self.forward_trunk(pixels))
@@ -298,6 +280,12 @@ class ClipVisionTransformer(nn.Module):
             if k.startswith(prefixes) or k == "visual_projection.weight"
         }
 
+    def extract_head(self) -> ClipVisionHead:
+        """A standalone copy of the head (independent parameters)."""
+        return ClipVisionHead.from_state_dict(
+            self.config, self.split_block, {k: v.detach().clone() for k, v in self.head_state_dict().items()}
+        )
+
     def head_parameters(self) -> list[nn.Parameter]:
         """What TTA adapts: the head blocks and the projection."""
         params = [p for layer in self.layers[self.split_block :] for p in layer.parameters()]
@@ -309,6 +297,86 @@ class ClipVisionTransformer(nn.Module):
 
         meta = {CONFIG_METADATA_KEY: json.dumps(self.config.to_dict()), "split_block": str(self.split_block)}
         save_file({k: v.contiguous() for k, v in self.state_dict().items()}, str(path), metadata=meta)
+
+
+def _run_head(
+    config: ClipVisionConfig,
+    head_layers: list[ClipEncoderLayer],
+    projection: nn.Linear,
+    tokens: torch.Tensor,
+    query_index: torch.Tensor | None,
+) -> torch.Tensor:
+    unbatched = tokens.ndim == 2
+    x = tokens.unsqueeze(0) if unbatched else tokens
+    if x.ndim != 3 or tuple(x.shape[1:]) != (config.num_tokens, config.hidden_size):
+        raise ValueError(
+            f"tokens must be (B, {config.num_tokens}, {config.hidden_size}), got {tuple(tokens.shape)}"
+        )
+    for layer in head_layers[:-1]:
+        x = layer(x)
+    if query_index is None:
+        x = head_layers[-1](x)[:, 1:]  # drop CLS
+    else:
+        query_index = torch.as_tensor(query_index, dtype=torch.long, device=x.device)
+        if query_index.ndim != 1 or (
+            query_index.numel()
+            and not 0 <= int(query_index.min()) <= int(query_index.max()) < config.num_patches
+        ):
+            raise ValueError(f"query_index must be 1-D patch indices in [0, {config.num_patches})")
+        x = head_layers[-1](x, query_index=query_index + 1)  # +1: token 0 is CLS
+    out = F.normalize(projection(x), dim=-1)
+    return out[0] if unbatched else out
+
+
+class _Namespace(nn.Module):
+    """Empty container so head keys read vision_model.encoder.layers.N... like the full model."""
+
+
+class ClipVisionHead(nn.Module):
+    """Only the head (blocks [k, L) + projection): what TTA adapts, without holding the trunk.
+
+    State-dict keys equal the full model's (`vision_model.encoder.layers.{k..L-1}.*`,
+    `visual_projection.weight`), so head.safetensors loads here and into a full model alike.
+    """
+
+    def __init__(self, config: ClipVisionConfig, split_block: int) -> None:
+        super().__init__()
+        self.config = config
+        self.split_block = check_split_block(config, split_block)
+        self.vision_model = _Namespace()
+        self.vision_model.encoder = _Namespace()
+        self.vision_model.encoder.layers = nn.ModuleDict(
+            {str(i): ClipEncoderLayer(config) for i in range(split_block, config.num_hidden_layers)}
+        )
+        self.visual_projection = nn.Linear(config.hidden_size, config.projection_dim, bias=False)
+
+    def forward(self, tokens: torch.Tensor, query_index: torch.Tensor | None = None) -> torch.Tensor:
+        """Same contract as `ClipVisionTransformer.forward_head`."""
+        layers = list(self.vision_model.encoder.layers.values())
+        return _run_head(self.config, layers, self.visual_projection, tokens, query_index)
+
+    @classmethod
+    def from_state_dict(
+        cls,
+        config: ClipVisionConfig,
+        split_block: int,
+        state: dict[str, torch.Tensor],
+        source: str = "head weights",
+    ) -> ClipVisionHead:
+        head = cls(config, split_block)
+        expected = head.state_dict()
+        missing = sorted(set(expected) - set(state))
+        unexpected = sorted(set(state) - set(expected))
+        if missing or unexpected:
+            what = f"missing {missing[0]}" if missing else f"unexpected {unexpected[0]}"
+            raise UserError(f"{source}: keys do not match split_block {split_block} ({what})")
+        for key, value in state.items():
+            if tuple(value.shape) != tuple(expected[key].shape):
+                raise UserError(
+                    f"{source}: {key} has shape {tuple(value.shape)}, expected {tuple(expected[key].shape)}"
+                )
+        head.load_state_dict({k: v.float() for k, v in state.items()})
+        return head.eval()
 
 
 def check_split_block(config: ClipVisionConfig, split_block: int) -> int:

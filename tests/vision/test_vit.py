@@ -160,3 +160,24 @@ def test_head_state_dict_and_safetensors_roundtrip(tmp_path):
     pixels = torch.randn(1, 3, 56, 56)
     with torch.no_grad():
         torch.testing.assert_close(loaded(pixels), model(pixels))
+
+
+def test_standalone_head_matches_and_has_full_model_keys():
+    from onboard.vision.vit import ClipVisionHead
+
+    model = init_weights(ClipVisionTransformer(ClipVisionConfig(**TINY), split_block=1), seed=4).eval()
+    head = model.extract_head()
+    assert set(head.state_dict()) == set(model.head_state_dict())
+    tokens = model.forward_trunk(torch.randn(2, 3, 56, 56)).detach()
+    index = torch.tensor([3, 9])
+    with torch.no_grad():
+        torch.testing.assert_close(head(tokens), model.forward_head(tokens))
+        torch.testing.assert_close(
+            head(tokens, query_index=index), model.forward_head(tokens, query_index=index)
+        )
+    with pytest.raises(UserError, match="keys do not match"):
+        ClipVisionHead.from_state_dict(model.config, 2, model.head_state_dict())
+    # the copy is independent: adapting it leaves the model untouched
+    with torch.no_grad():
+        head.visual_projection.weight.add_(1.0)
+    assert not torch.equal(head.visual_projection.weight, model.visual_projection.weight)
