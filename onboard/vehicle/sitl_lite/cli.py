@@ -1,0 +1,118 @@
+"""`searchtta sitl-lite`: run the PX4-compatible test vehicle on 127.0.0.1 until Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from onboard.errors import UserError
+from onboard.vehicle.sitl_lite.model import COMMAND_NAMES
+from onboard.vehicle.sitl_lite.server import PX4_SITL_HOME, SitlLite, resolve_command
+
+STATUS_PERIOD_S = 2.0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sitl-lite",
+        help="PX4-compatible MAVLink test vehicle (dry-run the MAVLink path without PX4)",
+        description=(
+            "Run a PX4-compatible MAVLink vehicle (point-mass quadrotor, PX4 modes, health, home, "
+            "battery, takeoff/hold/RTL/land/offboard/reposition, mission + geofence upload, failsafes) "
+            "on 127.0.0.1. Like PX4 SITL's onboard link it sends to UDP --port, where the runtime listens: "
+            "`searchtta run --vehicle udpin://127.0.0.1:14540`. Stop with Ctrl-C."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--port", type=int, default=14540, help="UDP port the runtime listens on (udpin://127.0.0.1:PORT)"
+    )
+    p.add_argument(
+        "--home",
+        default=f"{PX4_SITL_HOME[0]},{PX4_SITL_HOME[1]}",
+        help="home position LAT,LON[,ALT_AMSL] in degrees / metres (default: PX4 SITL's Zurich home)",
+    )
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated time runs this many times faster")
+    p.add_argument(
+        "--takeoff-alt", type=float, default=None, help="MIS_TAKEOFF_ALT in metres (PX4 default 2.5)"
+    )
+    f = p.add_argument_group("fault injection")
+    f.add_argument(
+        "--drop", type=float, default=0.0, metavar="FRACTION", help="drop this fraction of packets"
+    )
+    f.add_argument(
+        "--no-heartbeat", action="store_true", help="never send HEARTBEAT (MAVSDK will not connect)"
+    )
+    f.add_argument(
+        "--refuse",
+        action="append",
+        default=[],
+        metavar="COMMAND",
+        help=f"answer DENIED to this command (one of {', '.join(sorted(COMMAND_NAMES))} or a MAV_CMD id); repeatable",
+    )
+    f.add_argument("--gps-unhealthy", action="store_true", help="report GPS unhealthy (not armable)")
+    f.add_argument(
+        "--battery", type=float, default=None, metavar="PCT", help="start with this battery charge"
+    )
+    f.add_argument(
+        "--drain", type=float, default=None, metavar="PCT_PER_S", help="battery drain per simulated second"
+    )
+    f.add_argument("--quiet", action="store_true", help="only print vehicle messages, no periodic status")
+    p.set_defaults(func=run)
+
+
+def parse_home(text: str) -> tuple[float, float, float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise UserError(f"--home must be LAT,LON[,ALT], got {text!r}") from None
+    if len(vals) not in (2, 3) or not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 180):
+        raise UserError(f"--home must be LAT,LON[,ALT] with a valid latitude/longitude, got {text!r}")
+    return vals[0], vals[1], vals[2] if len(vals) == 3 else PX4_SITL_HOME[2]
+
+
+def run(args) -> int:
+    home = parse_home(args.home)
+    if not 1 <= args.port <= 65535:
+        raise UserError(f"--port must be 1..65535, got {args.port}")
+    if not 0.0 <= args.drop <= 1.0:
+        raise UserError(f"--drop must be in [0, 1], got {args.drop}")
+    params = {} if args.takeoff_alt is None else {"MIS_TAKEOFF_ALT": args.takeoff_alt}
+    try:
+        refused = [resolve_command(c) for c in args.refuse]
+        sitl = SitlLite(args.port, home=home, speedup=args.speedup, params=params, log=_print)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    with sitl:
+        sitl.drop_packets(args.drop)
+        sitl.stop_heartbeats(args.no_heartbeat)
+        sitl.set_gps_healthy(not args.gps_unhealthy)
+        for cmd in refused:
+            sitl.refuse_command(cmd)
+        if args.battery is not None:
+            sitl.set_battery(args.battery)
+        if args.drain is not None:
+            sitl.drain_battery(args.drain)
+        _print(
+            f"sitl-lite: PX4-compatible vehicle at {home[0]:.6f},{home[1]:.6f} sending to udp 127.0.0.1:{args.port} "
+            f"(from port {sitl.link.local_port}), speed-up x{args.speedup:g}; connect with "
+            f"udpin://127.0.0.1:{args.port}. Ctrl-C stops."
+        )
+        try:
+            while True:
+                time.sleep(STATUS_PERIOD_S)
+                sitl.check()
+                if not args.quiet:
+                    s = sitl.state()
+                    _print(
+                        f"[t={s.sim_time_s:7.1f}s] {s.mode:<16} {'ARMED' if s.armed else 'disarmed':<8} "
+                        f"alt {s.rel_alt_m:6.1f} m  speed {s.speed_m_s:4.1f} m/s  "
+                        f"N {s.ned_m[0]:7.1f} E {s.ned_m[1]:7.1f}  battery {s.battery_pct:5.1f}%"
+                    )
+        except KeyboardInterrupt:
+            _print("sitl-lite: stopping")
+    return 0
+
+
+def _print(text: str) -> None:
+    print(text, flush=True)

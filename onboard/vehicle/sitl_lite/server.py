@@ -1,0 +1,234 @@
+"""SitlLite: the PX4-compatible test vehicle running in a background thread.
+
+    with SitlLite(target_port=14540, speedup=5) as sitl:
+        ...  # MAVSDK connects with udpin://127.0.0.1:14540
+        sitl.stop_heartbeats()          # inject faults at run time
+        sitl.state().mode, sitl.fence_polygons()
+
+All methods are thread-safe; the vehicle runs until stop() (the context manager calls it).
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from onboard.vehicle import px4_modes
+from onboard.vehicle.sitl_lite.link import SitlLink
+from onboard.vehicle.sitl_lite.mission_transfer import fence_polygons
+from onboard.vehicle.sitl_lite.model import COMMAND_NAMES, PARAM_DEFAULTS, VehicleModel
+
+PX4_SITL_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
+TICK_S = 0.01
+MAX_STEP_WALL_S = 0.2
+
+
+@dataclass(frozen=True)
+class SitlState:
+    mode: str
+    armed: bool
+    in_air: bool
+    lat: float
+    lon: float
+    alt_amsl_m: float
+    rel_alt_m: float
+    ned_m: tuple[float, float, float]
+    speed_m_s: float
+    battery_pct: float
+    home: tuple[float, float, float]
+    sim_time_s: float
+
+
+class SitlLite:
+    def __init__(
+        self,
+        target_port: int = 14540,
+        home: tuple[float, float, float] = PX4_SITL_HOME,
+        speedup: float = 1.0,
+        params: dict[str, float] | None = None,
+        log: Callable[[str], None] | None = None,
+        seed: int = 0,
+    ) -> None:
+        if not (speedup > 0 and math.isfinite(speedup)):
+            raise ValueError(f"speedup must be a finite number > 0, got {speedup}")
+        unknown = set(params or {}) - set(PARAM_DEFAULTS)
+        if unknown:
+            raise ValueError(f"unknown PX4 parameter(s) {sorted(unknown)}; known: {sorted(PARAM_DEFAULTS)}")
+        self.target_port = target_port
+        self.speedup = speedup
+        self.model = VehicleModel(*home)
+        self.model.params.update(params or {})
+        self._log = log
+        self._seed = seed
+        self.link: SitlLink | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.error: BaseException | None = None
+
+    # ----- lifecycle -----
+    def start(self) -> SitlLite:
+        if self._thread is not None:
+            raise RuntimeError("SitlLite already started")
+        self.link = SitlLink(self.model, self.target_port, seed=self._seed)
+        self._lock = self.link.lock
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="sitl-lite", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self.link is not None:
+            self.link.close()
+
+    def __enter__(self) -> SitlLite:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _run(self) -> None:
+        link = self.link
+        assert link is not None
+        last = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                dt = min(now - last, MAX_STEP_WALL_S)
+                last = now
+                with self._lock:
+                    link.receive_all(now)
+                    self.model.step(dt * self.speedup)
+                    self.model.check_failsafes(now)
+                    link.missions.tick(now)
+                    texts = [t for _, t in self.model.texts]
+                    link.send_due(now)
+                if self._log:
+                    for text in texts:
+                        self._log(text)
+                select.select([link.sock], [], [], TICK_S)
+        except BaseException as exc:  # surfaced by check() / state() so tests never hang silently
+            self.error = exc
+            raise
+
+    def check(self) -> None:
+        if self.error is not None:
+            raise RuntimeError(f"sitl-lite thread died: {self.error!r}") from self.error
+
+    # ----- faults -----
+    def drop_packets(self, fraction: float) -> None:
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"drop fraction must be in [0, 1], got {fraction}")
+        with self._lock:
+            self._link().faults.drop_fraction = fraction
+
+    def stop_heartbeats(self, stopped: bool = True) -> None:
+        with self._lock:
+            self._link().faults.heartbeats_stopped = stopped
+
+    def refuse_command(self, command: str | int, refuse: bool = True) -> None:
+        """Answer DENIED to a command: a MAV_CMD id or one of COMMAND_NAMES (arm, takeoff, ...)."""
+        cmd = resolve_command(command)
+        with self._lock:
+            (self.model.faults.refuse_commands.add if refuse else self.model.faults.refuse_commands.discard)(
+                cmd
+            )
+
+    def set_gps_healthy(self, healthy: bool) -> None:
+        with self._lock:
+            self.model.faults.gps_ok = healthy
+
+    def set_battery(self, pct: float) -> None:
+        with self._lock:
+            self.model.battery_pct = min(max(float(pct), 0.0), 100.0)
+
+    def drain_battery(self, pct_per_s: float) -> None:
+        """Battery drain in % per simulated second while armed."""
+        with self._lock:
+            self.model.faults.battery_drain_pct_per_s = float(pct_per_s)
+
+    def set_mode(self, name: str) -> None:
+        """Switch mode as a pilot on the RC or a PX4 failsafe would (e.g. POSCTL, RETURN_TO_LAUNCH)."""
+        if name not in px4_modes.MODES:
+            raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(px4_modes.MODES)}")
+        with self._lock:
+            self.model.set_mode(name)
+            self.model.say(f"Mode switched to {name} (pilot / failsafe)")
+
+    def set_param(self, name: str, value: float) -> None:
+        with self._lock:
+            if name not in self.model.params:
+                raise ValueError(f"unknown PX4 parameter {name!r}")
+            self.model.params[name] = value
+
+    # ----- state -----
+    def state(self) -> SitlState:
+        self.check()
+        with self._lock:
+            m = self.model
+            lat, lon, alt = m.ned_to_global(m.pos)
+            return SitlState(
+                mode=m.mode,
+                armed=m.armed,
+                in_air=m.in_air,
+                lat=lat,
+                lon=lon,
+                alt_amsl_m=alt,
+                rel_alt_m=m.rel_alt_m,
+                ned_m=tuple(float(v) for v in m.pos),
+                speed_m_s=float(math.hypot(m.vel[0], m.vel[1])),
+                battery_pct=m.battery_pct,
+                home=m.ned_to_global(m.home_ned),
+                sim_time_s=m.t,
+            )
+
+    def fence_polygons(self) -> list[list[tuple[float, float]]]:
+        with self._lock:
+            return fence_polygons(self.model.fence_items)
+
+    def received_count(self, message_type: str) -> int:
+        with self._lock:
+            return self._link().received[message_type]
+
+    def commands(self) -> list[tuple[float, int, int]]:
+        """(wall time, MAV_CMD, MAV_RESULT) of every command answered so far."""
+        with self._lock:
+            return list(self._link().commands)
+
+    def wait_for(
+        self, predicate: Callable[[SitlState], bool], timeout_s: float, what: str = "condition"
+    ) -> SitlState:
+        """Poll state() until predicate holds (wall timeout), else TimeoutError naming `what`."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.state()
+            if predicate(st):
+                return st
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"sitl-lite: {what} not reached within {timeout_s} s (state {st})")
+            time.sleep(0.02)
+
+    def _link(self) -> SitlLink:
+        if self.link is None:
+            raise RuntimeError("SitlLite not started")
+        return self.link
+
+
+def resolve_command(command: str | int) -> int:
+    if isinstance(command, int):
+        return command
+    if command.isdigit():
+        return int(command)
+    if command not in COMMAND_NAMES:
+        raise ValueError(
+            f"unknown command {command!r}; use a MAV_CMD number or one of {sorted(COMMAND_NAMES)}"
+        )
+    return COMMAND_NAMES[command]
