@@ -55,12 +55,16 @@ class Fusion:
             elif self._is_known(det):
                 self.stats.duplicates += 1
             else:
-                self.targets.append(det)
-                if det.track_id is not None:
-                    self._ids.add(det.track_id)
+                self.remember(det)
                 new.append(det)
                 self.stats.accepted += 1
         return Measurement(step, cell, len(new), tuple(new))
+
+    def remember(self, det: Detection) -> None:
+        """Add an already-confirmed target (restoring from a checkpoint)."""
+        self.targets.append(det)
+        if det.track_id is not None:
+            self._ids.add(det.track_id)
 
     def _is_known(self, det: Detection) -> bool:
         if det.track_id is not None:

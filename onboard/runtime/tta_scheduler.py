@@ -22,30 +22,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from onboard.core.scoremap import map_problem
+
 Sample = tuple[tuple[int, int], int]  # (cell, new targets found on the step that reached it)
 MapUpdate = Callable[[list[Sample], int], np.ndarray]
 Log = Callable[..., None]
 
 
 def check_planner_map(m: object, n: int = 24) -> str | None:
-    """Why a map may not replace the planner map, or None if it may."""
-    try:
-        from onboard.core.scoremap import map_is_valid  # the shared guard, once it exists
-    except ImportError:
-        map_is_valid = None
-    arr = np.asarray(m, dtype=np.float64) if isinstance(m, np.ndarray) else None
-    if arr is None:
+    """Why a map may not replace the planner map (None if it may): the shared score-map guard
+    (NaN/inf, collapsed range) plus what the planner needs (n x n, min-max range [0, 1])."""
+    if not isinstance(m, np.ndarray):
         return f"not an array ({type(m).__name__})"
-    if arr.shape != (n, n):
-        return f"shape {arr.shape}, expected ({n}, {n})"
-    if not np.all(np.isfinite(arr)):
-        return "contains NaN or inf"
-    if arr.min() < -1e-6 or arr.max() > 1 + 1e-6:
-        return f"values outside [0, 1] ({arr.min():.3g}..{arr.max():.3g})"
-    if float(arr.max() - arr.min()) < 1e-9:
-        return "constant map (no information)"
-    if map_is_valid is not None and not map_is_valid(arr):
-        return "rejected by core.scoremap.map_is_valid"
+    if m.shape != (n, n):
+        return f"shape {m.shape}, expected ({n}, {n})"
+    why = map_problem(m)
+    if why is not None:
+        return why
+    if m.min() < -1e-6 or m.max() > 1 + 1e-6:
+        return f"values outside [0, 1] ({m.min():.3g}..{m.max():.3g})"
     return None
 
 
@@ -68,6 +63,16 @@ class TTAStats:
     fallback_reasons: dict[str, int] = field(default_factory=dict)
     deferred: int = 0
     latencies_s: list[float] = field(default_factory=list)
+
+    def restore(self, saved: dict) -> None:
+        """Continue the counts of a previous session (from its checkpoint)."""
+        self.submitted = int(saved["tta_submitted"])
+        self.applied = int(saved["tta_updates_applied"])
+        self.fallbacks = int(saved["tta_fallbacks"])
+        self.fallback_reasons = dict(saved["tta_fallback_reasons"])
+        self.deferred = int(saved["tta_deferred"])
+        self.latencies_s = [float(x) for x in saved["latencies_s"]]
+        self.completed = len(self.latencies_s)
 
     def report(self) -> dict:
         lat = self.latencies_s

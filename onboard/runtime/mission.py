@@ -1,0 +1,355 @@
+"""The onboard mission loop (asyncio): plan -> fly to the next cell -> sense -> fuse -> TTA.
+
+Reads like a short vehicle script: connect, wait until ready, arm, take off, then one step per
+cell until the budget is spent, then return to launch and land. Around it run the telemetry
+watch (safety reasons), the loop-lag monitor and the TTA worker. Vehicle interactions are the
+same for every Vehicle (SimVehicle in-process, MavsdkVehicle for PX4).
+
+Timing: flight and safety waits are in mission-clock seconds (simulated and possibly sped up
+with SimVehicle); planner-stall and TTA deadlines are real seconds, because they bound compute.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from onboard.clock import Clock
+from onboard.config import MissionConfig
+from onboard.core.episode import EpisodeState
+from onboard.core.grid import GeoGrid
+from onboard.perception.detections import Detection, DetectionSource
+from onboard.perception.fusion import Fusion
+from onboard.planners.base import Planner
+from onboard.runtime.lag import LoopLagMonitor
+from onboard.runtime.recorder import CHECKPOINT_VERSION, EventLog, write_json_atomic
+from onboard.runtime.safety import FlightStats, Geofence, GeofenceViolation, TelemetryWatch
+from onboard.runtime.tta_scheduler import MapUpdate, TTAScheduler
+from onboard.vehicle.base import GeoPoint, Vehicle, VehicleError, VehicleLinkLost
+
+POLL_S = 0.25  # clock seconds between arrival checks
+RTL_RETRY_S = 1.0
+RTL_RETRY_FOR_S = 60.0  # keep re-sending RTL this long while the link is down (PX4 failsafe acts too)
+
+
+class MissionAbort(Exception):
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason, self.detail = reason, detail
+
+
+@dataclass
+class MissionParts:
+    """Everything the loop needs, already built (see onboard.runtime.assemble)."""
+
+    cfg: MissionConfig
+    grid: GeoGrid
+    initial_map: np.ndarray
+    planner: Planner
+    vehicle: Vehicle
+    source: DetectionSource
+    clock: Clock
+    tta_update: MapUpdate | None
+    tta_period_steps: int
+    tta_deadline_s: float
+    start_cell: tuple[int, int]
+    gt_targets: np.ndarray | None = None  # known only in simulation (for found_pct)
+    gt_map: np.ndarray | None = None  # ground-truth score map, where the scenario has one (RMSE)
+    satellite_rgb: np.ndarray | None = None  # 512x512x3 uint8, for the drawn outputs
+
+
+class MissionRunner:
+    def __init__(self, parts: MissionParts, out_dir: Path, checkpoint: dict | None = None) -> None:
+        self.p, self.cfg, self.out = parts, parts.cfg, Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "maps").mkdir(exist_ok=True)
+        self.clock, self.vehicle, self.grid = parts.clock, parts.vehicle, parts.grid
+        self.log = EventLog(self.out / "events.jsonl", self.clock)
+        self.fence = Geofence(self.grid, self.cfg.safety.geofence_margin_m, self.cfg.safety.max_altitude_m)
+        self.lag = LoopLagMonitor()
+        self.flight = FlightStats()
+        self.watch = TelemetryWatch(
+            self.vehicle, self.clock, self.cfg.safety, self.fence, self.flight, self.log
+        )
+        self.fusion = Fusion(
+            self.grid, self.cfg.detections.min_confidence, self.cfg.detections.dedupe_radius_m
+        )
+        self.end_reason: str | None = None
+        self.session = 1
+        self.wall_prev_s = 0.0
+        self.lag_prev_max_ms = 0.0
+        self.detections: list[dict] = []  # accepted (new) targets with the step that found them
+        self.map_versions: list[int] = [0]  # steps at which a map was applied (0: the initial map)
+        self.current_map = np.asarray(parts.initial_map, dtype=np.float64)
+        self._planner_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        self.state = EpisodeState(targets=[], start=parts.start_cell, budget=self.cfg.budget,
+                                  connectivity=parts.planner.connectivity)  # fmt: skip
+        parts.planner.reset(self.state, self.current_map, seed=self.cfg.seed)
+        self.counts: list[int] = []  # new targets per trajectory entry (the TTA samples' c_i)
+        self._save_map(0, self.current_map)
+        last_submit = 0
+        if checkpoint is not None:
+            last_submit = self._restore(checkpoint)
+        self.scheduler = None
+        if parts.tta_update is not None and self.cfg.tta.enabled:
+            self.scheduler = TTAScheduler(parts.tta_update, parts.tta_period_steps, parts.tta_deadline_s, self.log,
+                                          on_positive=self.cfg.tta.on_positive, n=self.grid.n,
+                                          last_submit_step=last_submit)  # fmt: skip
+            if checkpoint is not None and checkpoint.get("tta"):
+                self.scheduler.stats.restore(checkpoint["tta"])
+
+    # ---------------------------------------------------------------------------------------
+    async def run(self) -> dict:
+        t_wall0 = time.perf_counter()
+        self.log("mission_start", session=self.session, name=self.cfg.name, budget=self.cfg.budget,
+                 planner=self.cfg.planner, resumed_at_step=self.state.steps_taken)  # fmt: skip
+        tasks = [asyncio.create_task(self.lag.run(), name="loop-lag")]
+        try:
+            async with self.vehicle, self.p.source:
+                tasks.append(asyncio.create_task(self.watch.run(), name="telemetry-watch"))
+                try:
+                    await self._fly()
+                except MissionAbort as abort:
+                    await self._react(abort.reason, abort.detail)
+        finally:
+            for t in tasks:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            if self.scheduler is not None:
+                await self.scheduler.close()
+            self._planner_pool.shutdown(wait=False, cancel_futures=True)
+            self.wall_s = self.wall_prev_s + time.perf_counter() - t_wall0
+            self._checkpoint(finished=self.end_reason is not None)
+            self.log("mission_end", reason=self.end_reason, steps=self.state.steps_taken,
+                     wall_s=round(self.wall_s, 3), **self.lag.report())  # fmt: skip
+            self.log.close()
+        return self.summary()
+
+    async def _fly(self) -> None:
+        v, f = self.vehicle, self.cfg.flight
+        await v.wait_ready(f.ready_timeout_s)
+        await v.upload_geofence(self.fence.polygon())
+        tel = v.telemetry()
+        if not tel.in_air:
+            await self._command(v.arm)
+            self.log("takeoff", altitude_m=f.altitude_m)
+            await self._command(v.takeoff, f.altitude_m)
+        self.watch.armed_checks = True
+        await self._fly_to(self.state.position)
+        if not self.counts:  # the start cell is observed at t=0
+            await self._sense(0, self.state.position)
+        while not self.state.done:
+            self._check_watch()
+            self._apply_new_map()
+            cell = await self._plan()
+            await self._fly_to(cell)
+            self.state.step(cell)
+            await self._sense(self.state.steps_taken, cell)
+        self.end_reason = "budget_end"
+        self.log("budget_end", steps=self.state.steps_taken)
+        await self._return_and_land()
+
+    # steps -------------------------------------------------------------------------------
+    async def _plan(self) -> tuple[int, int]:
+        loop = asyncio.get_running_loop()
+        t0 = time.perf_counter()
+        fut = loop.run_in_executor(self._planner_pool, self.p.planner.next_cell, self.state)
+        try:
+            cell = await asyncio.wait_for(fut, self.cfg.safety.planner_stall_s)
+        except asyncio.TimeoutError:
+            raise MissionAbort(
+                "planner_stall", f"no next cell within {self.cfg.safety.planner_stall_s:g} s"
+            ) from None
+        except Exception as exc:  # a planner bug must not crash the flight: hold, then return
+            raise MissionAbort("planner_stall", f"planner raised {type(exc).__name__}: {exc}") from None
+        cell = (int(cell[0]), int(cell[1]))
+        d = (cell[0] - self.state.position[0], cell[1] - self.state.position[1])
+        if d not in self.state.moves or not self.state.in_grid(cell):
+            raise MissionAbort(
+                "planner_stall", f"planner returned invalid move {self.state.position} -> {cell}"
+            )
+        self.plan_ms = 1000.0 * (time.perf_counter() - t0)
+        return cell
+
+    async def _fly_to(self, cell: tuple[int, int]) -> None:
+        lat, lon = self.grid.cell_to_latlon(cell)
+        await self._goto(GeoPoint(lat, lon, self.cfg.flight.altitude_m))
+
+    async def _goto(self, target: GeoPoint) -> None:
+        """The one place positions are commanded: fenced, then watched until arrival."""
+        try:
+            self.fence.check(target)
+        except GeofenceViolation as exc:
+            raise MissionAbort("geofence_block", f"refused to command {exc}") from None
+        await self._command(self.vehicle.goto, target, self.cfg.flight.speed_m_s)
+        deadline = self.clock.now() + self.cfg.flight.arrival_timeout_s
+        while True:
+            self._check_watch()
+            pos = self.vehicle.telemetry().position
+            if pos is not None:
+                d = self.grid.distance_m((pos.lat, pos.lon), (target.lat, target.lon))
+                if d <= self.cfg.flight.arrival_radius_m and abs(pos.rel_alt_m - target.rel_alt_m) <= 2.0:
+                    return
+            if self.clock.now() > deadline:
+                raise MissionAbort("arrival_timeout",
+                                   f"not at ({target.lat:.6f}, {target.lon:.6f}) after {self.cfg.flight.arrival_timeout_s:g} s")  # fmt: skip
+            await self.clock.sleep(POLL_S)
+
+    async def _sense(self, step: int, cell: tuple[int, int]) -> None:
+        tel = self.vehicle.telemetry()
+        dets: list[Detection] = await self.p.source.collect(tel)
+        m = self.fusion.fuse(dets, step, cell)
+        self.counts.append(m.new_targets)
+        for d in m.new_detections:
+            self.detections.append({"step": step, "lat": d.lat, "lon": d.lon, "confidence": d.confidence,
+                                    "stamp": d.stamp, "track_id": d.track_id})  # fmt: skip
+        self._checkpoint(finished=False)  # before anything else: a recorded measurement is never lost
+        pos = tel.position
+        self.log("step", step=step, cell=cell, new_targets=m.new_targets, detections=len(dets),
+                 lat=pos.lat if pos else None, lon=pos.lon if pos else None, battery_pct=tel.battery_pct,
+                 plan_ms=round(getattr(self, "plan_ms", 0.0), 3))  # fmt: skip
+        for d in m.new_detections:
+            self.log(
+                "detection", step=step, lat=d.lat, lon=d.lon, confidence=d.confidence, track_id=d.track_id
+            )
+        if self.scheduler is not None:
+            samples = list(zip(self.state.trajectory, self.counts, strict=True))
+            self.scheduler.on_step(step, samples, m.new_targets > 0)
+
+    def _apply_new_map(self) -> None:
+        if self.scheduler is None:
+            return
+        new = self.scheduler.take_new_map(self.state.steps_taken)
+        if new is None:
+            return
+        self.current_map = new
+        self.p.planner.update_map(new, self.state)
+        self.map_versions.append(self.state.steps_taken)
+        self._save_map(self.state.steps_taken, new)
+
+    # safety ---------------------------------------------------------------------------------
+    def _check_watch(self) -> None:
+        if self.watch.tripped.is_set():
+            raise MissionAbort(self.watch.reason or "safety", self.watch.detail)
+
+    async def _command(self, fn, *args) -> None:
+        try:
+            await fn(*args)
+        except VehicleLinkLost as exc:
+            raise MissionAbort("link_lost", str(exc)) from None
+        except VehicleError as exc:
+            raise MissionAbort("vehicle_error", str(exc)) from None
+
+    async def _try(self, name: str, fn, *args) -> bool:
+        try:
+            await fn(*args)
+            return True
+        except VehicleError as exc:
+            self.log("command_failed", command=name, error=str(exc))
+            return False
+
+    async def _react(self, reason: str, detail: str) -> None:
+        """Low battery: straight home. Everything else: hold first (stop where we are), then home."""
+        self.end_reason = reason
+        self.log("safety_reaction", reason=reason, detail=detail, step=self.state.steps_taken)
+        if reason != "low_battery":
+            await self._try("hold", self.vehicle.hold)
+            await self.clock.sleep(self.cfg.safety.hold_before_rtl_s)
+        await self._return_and_land()
+
+    async def _return_and_land(self) -> None:
+        v = self.vehicle
+        t_give_up = self.clock.now() + RTL_RETRY_FOR_S
+        while not await self._try("return_to_launch", v.return_to_launch):
+            if self.clock.now() > t_give_up:
+                self.log("rtl_not_delivered", detail="vehicle unreachable; its own failsafe must act")
+                return
+            await self.clock.sleep(RTL_RETRY_S)
+        self.log("return_to_launch")
+        tel = v.telemetry()
+        home = tel.home or GeoPoint(*self.grid.cell_to_latlon(self.p.start_cell))
+        dist = (
+            self.grid.distance_m((tel.position.lat, tel.position.lon), (home.lat, home.lon))
+            if tel.position
+            else 0.0
+        )
+        deadline = self.clock.now() + dist / 2.0 + self.cfg.safety.max_altitude_m + 120.0
+        landing_sent = False
+        while self.clock.now() < deadline:
+            tel = v.telemetry()
+            if not tel.armed and not tel.in_air:
+                self.log("landed")
+                return
+            pos = tel.position
+            near = pos is not None and self.grid.distance_m((pos.lat, pos.lon), (home.lat, home.lon)) < 5.0
+            if near and tel.flight_mode not in ("RETURN_TO_LAUNCH", "LAND") and not landing_sent:
+                landing_sent = await self._try("land", v.land)
+            await self.clock.sleep(POLL_S * 4)
+        self.log("landing_timeout", detail="not landed in time after RTL")
+
+    # recording ------------------------------------------------------------------------------
+    def _save_map(self, step: int, m: np.ndarray) -> None:
+        p = self.out / "maps" / f"map_{step:04d}.npy"
+        tmp = p.with_name(f".{p.name}.tmp.npy")
+        np.save(tmp, np.asarray(m, dtype=np.float64))
+        tmp.replace(p)
+
+    def _checkpoint(self, finished: bool) -> None:
+        s = self.scheduler.stats if self.scheduler else None
+        write_json_atomic(self.out / "checkpoint.json", {
+            "version": CHECKPOINT_VERSION,
+            "mission": self.cfg.name,
+            "finished": finished,
+            "end_reason": self.end_reason,
+            "session": self.session,
+            "start_cell": list(self.p.start_cell),
+            "trajectory": [list(c) for c in self.state.trajectory[: len(self.counts)]],
+            "counts": self.counts,
+            "detections": self.detections,
+            "map_versions": self.map_versions,
+            "tta": None if s is None else {**s.report(), "latencies_s": s.latencies_s,
+                                           "last_submit_step": self.scheduler.last_submit_step},
+            "flight": {"flight_time_s": self.flight.flight_time_s, "distance_m": self.flight.distance_m,
+                       "track": self.flight.track},
+            "fusion": vars(self.fusion.stats),
+            "source_garbage": self.p.source.stats.garbage,
+            "wall_s": getattr(self, "wall_s", self.wall_prev_s),
+            "loop_lag_max_ms": max(self.lag_prev_max_ms, 1000.0 * self.lag.max_lag_s),
+        })  # fmt: skip
+
+    def _restore(self, ck: dict) -> int:
+        """Rebuild state from a checkpoint; returns the step of the last TTA submission."""
+        traj = [tuple(c) for c in ck["trajectory"]]
+        if not traj or traj[0] != tuple(self.p.start_cell):
+            raise ValueError("checkpoint trajectory does not start at the mission's start cell")
+        for cell in traj[1:]:
+            self.state.step(cell)
+        self.counts = list(ck["counts"])
+        self.detections = list(ck["detections"])
+        for d in self.detections:
+            self.fusion.remember(Detection(d["lat"], d["lon"], d["confidence"], d["stamp"], d["track_id"]))
+        self.map_versions = list(ck["map_versions"])
+        last = self.map_versions[-1]
+        self.current_map = np.load(self.out / "maps" / f"map_{last:04d}.npy")
+        if last != 0:
+            self.p.planner.update_map(self.current_map, self.state)  # re-applies the visit decay
+        fl = ck["flight"]
+        self.flight.flight_time_s, self.flight.distance_m = fl["flight_time_s"], fl["distance_m"]
+        self.flight.track = [tuple(p) for p in fl["track"]]
+        self.session = int(ck["session"]) + 1
+        self.wall_prev_s = float(ck["wall_s"])
+        self.lag_prev_max_ms = float(ck["loop_lag_max_ms"])
+        return int(ck["tta"]["last_submit_step"]) if ck.get("tta") else 0
+
+    def summary(self) -> dict:
+        from onboard.runtime.outputs import mission_summary
+
+        return mission_summary(self)

@@ -1,0 +1,191 @@
+"""The mission loop end to end on SimVehicle with fakes: TTA application and fallbacks, safety
+reactions, outputs."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import numpy as np
+import pytest
+
+from onboard.runtime.mission import MissionAbort, MissionRunner
+from onboard.runtime.outputs import write_outputs
+from onboard.vehicle.base import GeoPoint
+from onboard.vehicle.sim_vehicle import SimVehicleParams
+
+from .fakes import BOUNDS, FakeTTA, FaultyPlanner, at_step, blob_map, make_parts, mission_cfg
+
+
+def events(runner) -> list[dict]:
+    return [json.loads(line) for line in (runner.out / "events.jsonl").read_text().splitlines()]
+
+
+def run(runner, *extra):
+    async def main():
+        results = await asyncio.gather(runner.run(), *extra)
+        return results[0]
+
+    return asyncio.run(main())
+
+
+def assert_landed_home(runner):
+    tel = runner.vehicle.telemetry()
+    assert not tel.armed and not tel.in_air
+    assert runner.grid.distance_m((tel.position.lat, tel.position.lon), (tel.home.lat, tel.home.lon)) < 1.0
+
+
+def test_mission_flies_budget_applies_tta_and_writes_outputs(tmp_path):
+    cfg = mission_cfg(tmp_path)
+    tta = FakeTTA()
+    runner = MissionRunner(make_parts(cfg, speedup=2000, tta=tta, period_steps=5), cfg.output_dir)
+    summary = run(runner)
+    assert summary["end_reason"] == "budget_end" and summary["steps"] == 40
+    assert_landed_home(runner)
+    assert summary["tta_updates_applied"] >= 3 and summary["tta_fallbacks"] == 0
+    # every update got all samples so far: one per trajectory entry, start included
+    assert all(n == step + 1 for step, n in tta.calls)
+    ev = events(runner)
+    kinds = [e["event"] for e in ev]
+    assert kinds.count("step") == 41 and kinds.count("tta_applied") == summary["tta_updates_applied"]
+    applied = [e for e in ev if e["event"] == "tta_applied"]
+    assert all(e["applied_step"] > e["submitted_step"] for e in applied)  # the loop never waited
+    np.testing.assert_allclose(runner.current_map, blob_map(centre=(15.0, 15.0)))
+    assert summary["found_pct"] == pytest.approx(100.0 * summary["targets_detected"] / 5)
+    assert summary["distance_m"] > 40 * 100 and summary["flight_time_s"] > 0
+    for key in ("suite", "split", "planner", "budget", "tta", "episodes", "found_pct", "found_pct_bot5",
+                "found_pct_bot2", "steps_to_first_mean", "explored_pct", "rmse_first", "rmse_mid", "rmse_last",
+                "wall_s", "flight_time_s", "distance_m", "tta_updates_applied", "tta_fallbacks", "loop_lag_max_ms"):  # fmt: skip
+        assert key in summary
+    paths = write_outputs(runner, summary)
+    for p in paths.values():
+        assert p.exists() and p.stat().st_size > 0
+    geo = json.loads(paths["geojson"].read_text())
+    kinds = {f["properties"]["kind"] for f in geo["features"]}
+    assert {"search_area", "geofence", "track", "detection"} <= kinds
+    from PIL import Image
+
+    with Image.open(paths["gif"]) as gif:
+        assert gif.n_frames > 10 and gif.size == (512, 512 + 30)
+
+
+def test_found_targets_match_the_reference_sensor(tmp_path):
+    """Fusion of the simulated sensor's detections counts exactly what the reference rule finds."""
+    cfg = mission_cfg(tmp_path, tta={"enabled": False})
+    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
+    summary = run(runner)
+    from onboard.core.episode import EpisodeState
+
+    state = EpisodeState(targets=runner.p.gt_targets, start=runner.p.start_cell, budget=cfg.budget)
+    for cell in runner.state.trajectory[1:]:
+        state.step(cell)
+    assert runner.counts == state.new_per_step
+    assert summary["targets_detected"] == len(state.found)
+    assert summary["found_pct"] == pytest.approx(100.0 * len(state.found) / len(runner.p.gt_targets))
+
+
+@pytest.mark.parametrize(
+    ("mode", "delay_s", "deadline_s", "reason"),
+    [("ok", 0.4, 0.05, "deadline"), ("raise", 0.001, 2.0, "error"), ("nan", 0.001, 2.0, "guard")],
+)
+def test_tta_fallback_keeps_the_last_corrected_map(tmp_path, mode, delay_s, deadline_s, reason):
+    cfg = mission_cfg(tmp_path, budget=30)
+    tta = FakeTTA(mode=mode, delay_s=delay_s)
+    parts = make_parts(cfg, speedup=300, tta=tta, period_steps=5, deadline_s=deadline_s)
+    runner = MissionRunner(parts, cfg.output_dir)
+    summary = run(runner)
+    assert summary["end_reason"] == "budget_end"
+    assert summary["tta_updates_applied"] == 0
+    assert summary["tta_fallbacks"] >= 1 and set(summary["tta_fallback_reasons"]) == {reason}
+    assert runner.map_versions == [0]
+    np.testing.assert_array_equal(runner.current_map, blob_map())
+    fb = [e for e in events(runner) if e["event"] == "tta_fallback"]
+    assert fb and all(e["reason"] == reason for e in fb)
+    if reason == "deadline":
+        assert all(e["latency_s"] >= deadline_s for e in fb)
+
+
+def test_low_battery_returns_to_launch(tmp_path):
+    cfg = mission_cfg(tmp_path, safety={"battery_reserve_pct": 30.0})
+    runner = MissionRunner(
+        make_parts(cfg, vehicle_params=SimVehicleParams(endurance_min=3.0)), cfg.output_dir
+    )
+    summary = run(runner)
+    assert summary["end_reason"] == "low_battery" and summary["steps"] < cfg.budget
+    ev = events(runner)
+    assert any(e["event"] == "safety" and e["reason"] == "low_battery" for e in ev)
+    cmds = [c for _, c in runner.vehicle.commands]
+    assert cmds[-1] == "return_to_launch" and "hold" not in cmds  # straight home, no hold first
+    assert_landed_home(runner)
+
+
+def test_geofence_breach_holds_then_returns(tmp_path):
+    cfg = mission_cfg(tmp_path, safety={"geofence_margin_m": 50.0})
+    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
+    summary = run(runner, at_step(runner, 5, lambda: runner.vehicle.drift(east_m=2500.0, north_m=0.0)))
+    assert summary["end_reason"] == "geofence_breach"
+    cmds = [c for _, c in runner.vehicle.commands]
+    assert cmds[-2:] == ["hold", "return_to_launch"]
+    assert_landed_home(runner)
+
+
+def test_no_command_outside_the_fence_or_above_the_altitude_limit(tmp_path):
+    cfg = mission_cfg(tmp_path, safety={"geofence_margin_m": 30.0, "max_altitude_m": 100.0})
+    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
+
+    async def attempt(point):
+        async with runner.vehicle:
+            await runner.vehicle.arm()
+            await runner.vehicle.takeoff(60.0)
+            n_before = len(runner.vehicle.commands)
+            with pytest.raises(MissionAbort) as info:
+                await runner._goto(point)
+            assert len(runner.vehicle.commands) == n_before  # nothing was sent
+            return info.value.reason
+
+    lat_out = BOUNDS.max_lat + 100.0 / 111_320.0  # 100 m north of the area: outside the 30 m margin
+    assert asyncio.run(attempt(GeoPoint(lat_out, BOUNDS.centre[1], 60.0))) == "geofence_block"
+    assert asyncio.run(attempt(GeoPoint(*BOUNDS.centre, 101.0))) == "geofence_block"
+    lat_in = BOUNDS.max_lat + 20.0 / 111_320.0  # inside the margin: allowed
+    assert runner.fence.violation(GeoPoint(lat_in, BOUNDS.centre[1], 60.0)) is None
+
+
+def test_link_loss_holds_then_returns_when_the_link_is_back(tmp_path):
+    cfg = mission_cfg(tmp_path, safety={"link_timeout_s": 3.0, "hold_before_rtl_s": 2.0})
+    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
+    summary = run(runner, at_step(runner, 6, lambda: runner.vehicle.fail_link(30.0)))
+    assert summary["end_reason"] == "link_lost" and summary["steps"] < cfg.budget
+    ev = events(runner)
+    failed = [e["command"] for e in ev if e["event"] == "command_failed"]
+    assert failed[0] == "hold" and "return_to_launch" in failed  # tried while the link was down
+    assert any(e["event"] == "return_to_launch" for e in ev)
+    assert_landed_home(runner)
+
+
+def test_planner_stall_holds_then_returns(tmp_path):
+    cfg = mission_cfg(tmp_path, safety={"planner_stall_s": 0.2})
+    from onboard.planners import make_planner
+
+    planner = FaultyPlanner(make_planner("is"), at=4, fault=lambda: time.sleep(1.0))
+    runner = MissionRunner(make_parts(cfg, planner=planner), cfg.output_dir)
+    summary = run(runner)
+    assert summary["end_reason"] == "planner_stall" and summary["steps"] == 4
+    cmds = [c for _, c in runner.vehicle.commands]
+    assert cmds[-2:] == ["hold", "return_to_launch"]
+    assert_landed_home(runner)
+
+
+def test_planner_invalid_move_counts_as_stall(tmp_path):
+    cfg = mission_cfg(tmp_path)
+
+    class Jumper(FaultyPlanner):
+        def next_cell(self, state):
+            return (0, 0) if state.steps_taken == 3 else self.inner.next_cell(state)
+
+    from onboard.planners import make_planner
+
+    runner = MissionRunner(make_parts(cfg, planner=Jumper(make_planner("is"), 0, None)), cfg.output_dir)
+    summary = run(runner)
+    assert summary["end_reason"] == "planner_stall" and summary["steps"] == 3
+    assert_landed_home(runner)
