@@ -135,14 +135,15 @@ def parity_table(results: Sequence[VariantParity], title: str = "Parity vs torch
     from rich.table import Table
 
     table = Table(title=title)
-    for col in ("variant", "max |diff|", "mean cos", "min cos", "map RMSE", "map RMSE max", "ok"):
+    # 1 - cosine, since cosines of good variants all print as 1.000000
+    for col in ("variant", "max |diff|", "1 - mean cos", "1 - min cos", "map RMSE", "map RMSE max", "ok"):
         table.add_column(col, justify="left" if col == "variant" else "right")
     for r in results:
         table.add_row(
             r.variant,
             f"{r.max_abs_diff:.2e}",
-            f"{r.mean_cosine:.6f}",
-            f"{r.min_cosine:.6f}",
+            f"{1 - r.mean_cosine:.1e}",
+            f"{1 - r.min_cosine:.1e}",
             f"{r.score_map_rmse:.2e}",
             f"{r.score_map_rmse_max:.2e}",
             "yes" if r.ok else f"NO (< {r.threshold_min_cosine})",
