@@ -1,0 +1,26 @@
+"""Planner registry: name -> factory."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from onboard.planners.base import Planner
+from onboard.planners.greedy import GreedyPlanner
+from onboard.planners.info_surfing import InformationSurfingPlanner
+from onboard.planners.lawnmower import LawnmowerPlanner
+
+PLANNERS: dict[str, Callable[[], Planner]] = {
+    "lawnmower": LawnmowerPlanner,
+    "is": InformationSurfingPlanner,
+    "greedy": GreedyPlanner,
+}
+
+
+def make_planner(name: str) -> Planner:
+    try:
+        return PLANNERS[name]()
+    except KeyError:
+        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}") from None
+
+
+__all__ = ["PLANNERS", "Planner", "make_planner"]

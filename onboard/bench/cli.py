@@ -1,0 +1,201 @@
+"""`searchtta bench`: run a benchmark suite and report the paper's table columns."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from onboard.bench.suites import SUITES, BenchOptions, episodes, run_one, validate
+from onboard.core.metrics import EpisodeMetrics, aggregate
+from onboard.errors import UserError
+from onboard.planners import PLANNERS
+
+HELP = """\
+Suites:
+  avs-bench  the real AVS-Bench validation target sets (splits val_in, val_out; 4,000 episodes
+             each). No maps ship for them, so only map-free planners (lawnmower) run there.
+  avs-gt     the 776 ground-truth score maps with their targets (split gt); planners get the
+             true map.
+  synth      SynthAVS (splits in, out) with the compact model: map from the encoder, optional
+             test-time adaptation (--tta, --tta-scope), RMSE against the true map.
+Starts follow the reference (envs_val_starts.json, reversed, episode i -> entry i % 776);
+the lawnmower starts top-left. Found % counts targets in the start window.
+
+examples:
+  searchtta bench --suite avs-bench --split val_out --planner lawnmower --budget 384
+  searchtta bench --suite avs-gt --planner is --budget 256 --json out/is256.json
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="run a benchmark suite (AVS-Bench, ground-truth maps, SynthAVS)",
+        description="Run a benchmark suite and report found %%, bottom 5%%/2%%, steps to first "
+        "target, explored %% and RMSE.",
+        epilog=HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--suite", default="avs-bench", help=f"one of {', '.join(SUITES)} (default avs-bench)")
+    p.add_argument("--split", help="split of the suite (default: val_in / gt / out)")
+    p.add_argument("--planner", default="lawnmower", help=f"one of {', '.join(PLANNERS)} (default lawnmower)")
+    p.add_argument("--budget", type=int, default=256, help="moves per episode (paper: 256, 384)")
+    p.add_argument("--episodes", type=int, default=None, help="run only the first N episodes (default: all)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (episode i uses seed + i)")
+    tta = p.add_mutually_exclusive_group()
+    tta.add_argument("--tta", dest="tta", action="store_true", help="test-time adaptation (synth only)")
+    tta.add_argument("--no-tta", dest="tta", action="store_false", help="no adaptation (default)")
+    p.set_defaults(tta=False)
+    p.add_argument("--tta-scope", default="head", choices=["head", "last-k", "full"], help="what TTA adapts")
+    p.add_argument(
+        "--sensor-border",
+        type=int,
+        default=2,
+        metavar="PX",
+        help="frame border the sensor never observes (reference environment: 2; 0 = the paper's "
+        "lawnmower tables, which evidently count border targets, see docs/bench.md)",
+    )
+    p.add_argument("--data", default=None, help="AVS-Bench folder (default: shared/data/avs-bench)")
+    p.add_argument("--json", default=None, metavar="PATH", help="write results as JSON (+ per-episode CSV)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+_OPTS: BenchOptions | None = None
+
+
+def _init_worker(opts: BenchOptions) -> None:
+    global _OPTS
+    _OPTS = opts
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+def _work(ep) -> tuple[int, EpisodeMetrics]:
+    assert _OPTS is not None
+    return ep.index, run_one(ep, _OPTS)
+
+
+def run_bench(
+    opts: BenchOptions, limit: int | None, workers: int | None, quiet: bool = False
+) -> tuple[dict, list]:
+    validate(opts)
+    eps = episodes(opts)
+    if limit is not None:
+        if limit <= 0:
+            raise UserError(f"--episodes must be positive, got {limit}")
+        eps = eps[:limit]
+    workers = workers or os.cpu_count() or 1
+    if workers <= 0:
+        raise UserError(f"--workers must be positive, got {workers}")
+    t0 = time.perf_counter()
+    results: dict[int, EpisodeMetrics] = {}
+    progress = Progress(
+        TextColumn(f"{opts.suite}/{opts.split} {opts.planner} B={opts.budget}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        disable=quiet,
+        transient=True,
+    )
+    with progress:
+        task = progress.add_task("bench", total=len(eps))
+        if workers == 1:
+            _init_worker(opts)
+            for ep in eps:
+                i, m = _work(ep)
+                results[i] = m
+                progress.advance(task)
+        else:
+            chunk = max(1, len(eps) // (workers * 16))
+            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(opts,)) as pool:
+                for i, m in pool.map(_work, eps, chunksize=chunk):
+                    results[i] = m
+                    progress.advance(task)
+    wall = time.perf_counter() - t0
+    ordered = [results[ep.index] for ep in eps]
+    summary = {
+        "suite": opts.suite,
+        "split": opts.split,
+        "planner": opts.planner,
+        "budget": opts.budget,
+        "tta": opts.tta,
+        **aggregate(ordered),
+        "wall_s": round(wall, 3),
+        "workers": workers,
+        "seed": opts.seed,
+        "sensor_border": opts.sensor_border,
+    }
+    if opts.tta:
+        summary["tta_scope"] = opts.tta_scope
+    rows = [{"index": ep.index, "name": ep.name, **asdict(m)} for ep, m in zip(eps, ordered, strict=True)]
+    return summary, rows
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def run(args) -> int:
+    split = args.split or (SUITES[args.suite]["default_split"] if args.suite in SUITES else "")
+    opts = BenchOptions(
+        suite=args.suite,
+        split=split,
+        planner=args.planner,
+        budget=args.budget,
+        seed=args.seed,
+        tta=args.tta,
+        tta_scope=args.tta_scope,
+        data_dir=args.data,
+        sensor_border=args.sensor_border,
+    )
+    summary, rows = run_bench(opts, args.episodes, args.workers, args.quiet)
+    console = Console()
+    table = Table(
+        title=f"searchtta bench: {opts.suite}/{opts.split}, {opts.planner}, B={opts.budget}"
+        + (f", TTA ({opts.tta_scope})" if opts.tta else "")
+    )
+    keys = [
+        "episodes",
+        "found_pct",
+        "found_pct_bot5",
+        "found_pct_bot2",
+        "steps_to_first_mean",
+        "explored_pct",
+        "rmse_first",
+        "rmse_mid",
+        "rmse_last",
+        "wall_s",
+    ]
+    for k in keys:
+        table.add_column(k.replace("_pct", " %").replace("_", " "), justify="right")
+    table.add_row(*[_fmt(summary[k]) for k in keys])
+    console.print(table)
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary, indent=2) + "\n")
+        csv_path = path.with_suffix(".csv")
+        with csv_path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        console.print(f"wrote {path} and {csv_path}")
+    return 0

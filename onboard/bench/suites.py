@@ -1,0 +1,90 @@
+"""Bench suites: each turns (split, options) into episodes and runs one episode to metrics.
+
+Workers of the process pool call `run_one` with a picklable `EpisodeJob`; the suite loads
+whatever it needs (target sets, GT maps, models) lazily inside the worker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from onboard.bench.avs import Episode, avs_bench_episodes, avs_gt_episodes, find_data_dir, load_gt_map
+from onboard.bench.episode_runner import run_episode
+from onboard.core.metrics import EpisodeMetrics
+from onboard.errors import UserError
+from onboard.planners import PLANNERS, make_planner
+
+
+@dataclass
+class BenchOptions:
+    suite: str
+    split: str
+    planner: str
+    budget: int
+    seed: int = 0
+    tta: bool = False
+    tta_scope: str = "head"
+    data_dir: str | None = None
+    sensor_border: int = 2
+    extra: dict = field(default_factory=dict)
+
+
+SUITES = {
+    "avs-bench": {"splits": ("val_in", "val_out"), "default_split": "val_in", "maps": False},
+    "avs-gt": {"splits": ("gt",), "default_split": "gt", "maps": True},
+    "synth": {"splits": ("in", "out"), "default_split": "out", "maps": True},
+}
+
+
+def validate(opts: BenchOptions) -> None:
+    if opts.suite not in SUITES:
+        raise UserError(f"unknown suite {opts.suite!r}; choose one of {', '.join(SUITES)}")
+    spec = SUITES[opts.suite]
+    if opts.split not in spec["splits"]:
+        raise UserError(f"suite {opts.suite} has splits {', '.join(spec['splits'])}, not {opts.split!r}")
+    if opts.planner not in PLANNERS:
+        raise UserError(f"unknown planner {opts.planner!r}; choose one of {', '.join(PLANNERS)}")
+    if opts.budget <= 0:
+        raise UserError(f"--budget must be a positive number of moves, got {opts.budget}")
+    if not spec["maps"] and make_planner(opts.planner).needs_map:
+        raise UserError(
+            f"planner {opts.planner!r} needs a score map, and suite {opts.suite} ships none "
+            "(use --planner lawnmower, or --suite avs-gt / synth)"
+        )
+    if not 0 <= opts.sensor_border <= 11:
+        raise UserError(f"--sensor-border must be 0..11 px, got {opts.sensor_border}")
+    if opts.tta and opts.suite != "synth":
+        raise UserError("--tta needs a model and its inputs: only --suite synth supports it")
+
+
+def episodes(opts: BenchOptions) -> list:
+    if opts.suite == "avs-bench":
+        return avs_bench_episodes(find_data_dir(opts.data_dir), opts.split)
+    if opts.suite == "avs-gt":
+        return avs_gt_episodes(find_data_dir(opts.data_dir))
+    from onboard.bench.synth_suite import synth_episodes
+
+    return synth_episodes(opts)
+
+
+def run_one(ep, opts: BenchOptions) -> EpisodeMetrics:
+    if opts.suite == "synth":
+        from onboard.bench.synth_suite import run_synth_episode
+
+        return run_synth_episode(ep, opts)
+    assert isinstance(ep, Episode)
+    planner = make_planner(opts.planner)
+    targets, score_map = ep.targets, None
+    if ep.gt_path is not None:
+        score_map, targets = load_gt_map(ep.gt_path)
+    metrics, _ = run_episode(
+        targets,
+        ep.start,
+        opts.budget,
+        planner,
+        score_map,
+        seed=opts.seed + ep.index,
+        gt_map=score_map,
+        border_px=opts.sensor_border,
+    )
+    return metrics

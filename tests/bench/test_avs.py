@@ -1,0 +1,141 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from onboard.bench.avs import avs_bench_episodes, avs_gt_episodes, find_data_dir, load_gt_map, load_starts
+from onboard.cli import main
+
+
+@pytest.fixture(scope="module")
+def data_dir():
+    return find_data_dir()
+
+
+def test_starts_follow_reference_order(data_dir):
+    raw = json.loads((data_dir / "envs_val_starts.json").read_text())
+    starts = load_starts(data_dir)
+    assert len(starts) == 776
+    r, c = raw["MSK_0776.png"]
+    assert starts[0] == (
+        int(
+            np.argmin(
+                abs(
+                    np.array(
+                        [
+                            11,
+                            32,
+                            53,
+                            75,
+                            96,
+                            117,
+                            138,
+                            160,
+                            181,
+                            202,
+                            224,
+                            245,
+                            266,
+                            287,
+                            309,
+                            330,
+                            351,
+                            373,
+                            394,
+                            415,
+                            436,
+                            458,
+                            479,
+                            500,
+                        ]
+                    )
+                    - r
+                )
+            )
+        ),
+        starts[0][1],
+    )
+    eps = avs_bench_episodes(data_dir, "val_in")
+    assert len(eps) == 4000 and eps[776].start == starts[0] and eps[1].start == starts[1]
+
+
+def test_gt_map_targets_and_map(data_dir):
+    eps = avs_gt_episodes(data_dir)
+    assert len(eps) == 776
+    m, targets = load_gt_map(eps[0].gt_path)
+    assert m.shape == (24, 24) and m.min() == 0.0 and m.max() == 1.0
+    assert len(targets) == 10 and [14, 418] in targets.tolist()  # 9x9 square at x=414..422, y=10..18
+
+
+def _run(capsys, *argv):
+    rc = main(list(argv))
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_bench_json_csv(tmp_path, capsys):
+    path = tmp_path / "r.json"
+    rc, _, _ = _run(
+        capsys,
+        "bench",
+        "--suite",
+        "avs-gt",
+        "--planner",
+        "is",
+        "--budget",
+        "64",
+        "--episodes",
+        "12",
+        "--workers",
+        "2",
+        "--quiet",
+        "--json",
+        str(path),
+    )
+    assert rc == 0
+    d = json.loads(path.read_text())
+    for k in [
+        "suite",
+        "split",
+        "planner",
+        "budget",
+        "tta",
+        "episodes",
+        "found_pct",
+        "found_pct_bot5",
+        "found_pct_bot2",
+        "steps_to_first_mean",
+        "explored_pct",
+        "rmse_first",
+        "rmse_mid",
+        "rmse_last",
+        "wall_s",
+    ]:
+        assert k in d
+    assert d["episodes"] == 12 and 0 < d["found_pct"] < 100
+    assert len(path.with_suffix(".csv").read_text().splitlines()) == 13
+
+
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["--planner", "nope"], "unknown planner"),
+        (["--budget", "0"], "positive"),
+        (["--budget", "-3"], "positive"),
+        (["--planner", "is"], "needs a score map"),
+        (["--suite", "avs-gt", "--split", "val_in"], "has splits"),
+    ],
+)
+def test_bench_bad_options(capsys, argv, msg):
+    rc, _, err = _run(capsys, "bench", "--quiet", *argv)
+    assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("content", ["{not json", '{"a": 1}', "[[1, 2]]", ""])
+def test_bench_malformed_or_missing_target_file(tmp_path, capsys, data_dir, content):
+    shutil.copy(data_dir / "envs_val_starts.json", tmp_path / "envs_val_starts.json")
+    if content:
+        (tmp_path / "search_val_in.json").write_text(content)
+    rc, _, err = _run(capsys, "bench", "--quiet", "--data", str(tmp_path), "--episodes", "3")
+    assert rc == 2 and "search_val_in.json" in err and len(err.strip().splitlines()) == 1
