@@ -20,7 +20,8 @@ PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
 DEFAULT_PROFILE = "cpu-default"
 EXECUTION_PROVIDERS = ("CPUExecutionProvider", "CUDAExecutionProvider", "TensorrtExecutionProvider")
 PLANNER_NAMES = ("lawnmower", "is", "greedy")
-QUERY_KINDS = ("embedding", "image", "text", "sound")
+QUERY_KINDS = ("embedding", "name", "image", "text", "sound")  # name: an embedding stored in the bundle
+SYNTHAVS_SPLITS = ("in", "out", "train")
 
 
 class ConfigError(UserError):
@@ -194,9 +195,18 @@ class AreaConfig:
 
 @dataclass(frozen=True)
 class QueryConfig:
-    kind: str  # embedding | image | text | sound
+    kind: str  # embedding | name | image | text | sound | scenario
     path: Path | None = None
-    text: str | None = None
+    text: str | None = None  # the text query, or the bundle embedding's name
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A generated SynthAVS episode: gives the area (tile + bounds), query, targets, start, GT map."""
+
+    split: str = "out"
+    index: int = 0
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -257,7 +267,7 @@ class SimConfig:
 @dataclass(frozen=True)
 class MissionConfig:
     name: str
-    area: AreaConfig
+    area: AreaConfig | None  # None: from the scenario
     query: QueryConfig
     bundle: Path | None  # model bundle directory; None: the compact bundle shipped with the package
     planner: str = "is"
@@ -271,6 +281,8 @@ class MissionConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     profile: str = DEFAULT_PROFILE
     output_dir: Path = Path("runs/mission")
+    scenario: ScenarioConfig | None = None
+    gt_map: Path | None = None  # optional (24, 24) .npy ground-truth map, for RMSE
     source: Path | None = None  # the mission file itself
 
 
@@ -312,10 +324,7 @@ def _targets(s: _Section, base: Path) -> tuple[tuple[float, float], ...]:
     return tuple((float(r), float(c)) for r, c in raw)
 
 
-def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
-    """Validate a mission mapping (as read from YAML). `base` resolves relative paths."""
-    s = _Section(data, where)
-    a = s.sub("area")
+def _area(a: _Section, base: Path) -> AreaConfig:
     if a.has("geotiff") == a.has("image"):
         raise a.error("image", "give either area.geotiff or area.image with area.bounds")
     bounds = None
@@ -331,18 +340,49 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
             raise b.error("max_lon", "need -180 <= min_lon < max_lon <= 180")
     area = AreaConfig(image=a.path("image", base), bounds=bounds, geotiff=a.path("geotiff", base))
     a.check_unknown()
+    return area
 
-    q = s.sub("query")
+
+def _query(q: _Section, base: Path) -> QueryConfig:
     given = [k for k in QUERY_KINDS if q.has(k)]
     if len(given) != 1:
         raise q.error("embedding", f"give exactly one of {', '.join(QUERY_KINDS)}, got {given or 'none'}")
     kind = given[0]
-    query = (
-        QueryConfig(kind=kind, text=q.text("text"))
-        if kind == "text"
-        else QueryConfig(kind, q.path(kind, base))
-    )
+    if kind in ("text", "name"):
+        query = QueryConfig(kind=kind, text=q.text(kind))
+    else:
+        query = QueryConfig(kind=kind, path=q.path(kind, base))
     q.check_unknown()
+    return query
+
+
+def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
+    """Validate a mission mapping (as read from YAML). `base` resolves relative paths."""
+    s = _Section(data, where)
+    scenario = None
+    if s.has("scenario"):
+        sc = s.sub("scenario")
+        sy = sc.sub("synthavs")
+        if not sc.has("synthavs"):
+            raise sc.error("synthavs", "is required (split, index, seed of a SynthAVS episode)")
+        idx = sy._get("index", 0, False)
+        if isinstance(idx, bool) or not isinstance(idx, int) or idx < 0:
+            raise sy.error("index", f"must be a non-negative integer, got {idx!r}")
+        seed_ = sy._get("seed", 0, False)
+        if isinstance(seed_, bool) or not isinstance(seed_, int):
+            raise sy.error("seed", f"must be an integer, got {seed_!r}")
+        scenario = ScenarioConfig(
+            split=sy.text("split", "out", choices=SYNTHAVS_SPLITS), index=idx, seed=seed_
+        )
+        sy.check_unknown()
+        sc.check_unknown()
+        for key in ("area", "query"):
+            if s.has(key):
+                raise s.error(key, "not allowed with scenario (the SynthAVS episode provides it)")
+        area, query = None, QueryConfig(kind="scenario")
+    else:
+        area, query = _area(s.sub("area"), base), _query(s.sub("query"), base)
+    s.used.update({"area", "query"})
 
     m = s.sub("model")
     bundle = m.path("bundle", base)
@@ -430,6 +470,8 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
         sim=sim,
         profile=s.text("profile", DEFAULT_PROFILE),
         output_dir=out,
+        scenario=scenario,
+        gt_map=s.path("gt_map", base),
     )
     s.check_unknown()
     return cfg

@@ -81,6 +81,7 @@ class MissionRunner:
             self.grid, self.cfg.detections.min_confidence, self.cfg.detections.dedupe_radius_m
         )
         self.end_reason: str | None = None
+        self.on_step = None  # optional callback(step) for progress displays
         self.session = 1
         self.wall_prev_s = 0.0
         self.lag_prev_max_ms = 0.0
@@ -220,6 +221,8 @@ class MissionRunner:
             self.log(
                 "detection", step=step, lat=d.lat, lon=d.lon, confidence=d.confidence, track_id=d.track_id
             )
+        if self.on_step is not None:
+            self.on_step(step)
         if self.scheduler is not None:
             samples = list(zip(self.state.trajectory, self.counts, strict=True))
             self.scheduler.on_step(step, samples, m.new_targets > 0)

@@ -1,0 +1,228 @@
+"""Build the mission's parts from its config: area, query, model bundle, map, TTA, vehicle, detections.
+
+This is the I/O edge of the runtime: files are read and validated here (one-line UserErrors),
+and the loop receives ready objects (MissionParts).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from onboard.clock import RealClock, SimClock
+from onboard.config import DeviceProfile, MissionConfig
+from onboard.core.grid import GeoBounds, GeoGrid, nearest_cell
+from onboard.errors import UserError
+from onboard.runtime.mission import MissionParts
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+COMPACT_BUNDLE = ASSETS / "compact"
+SIM_VEHICLES = ("sim", "")
+
+
+@dataclass
+class Scenario:
+    """What the area, query and (in simulation) ground truth resolve to."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8
+    bounds: GeoBounds
+    query: np.ndarray | None  # embedding, if the scenario or the mission gives one directly
+    targets_px: np.ndarray | None
+    start_cell: tuple[int, int] | None
+    gt_map: np.ndarray | None
+
+
+def load_scenario(cfg: MissionConfig) -> Scenario:
+    if cfg.scenario is not None:
+        from onboard.bench.synthavs.episode import generate_episode
+
+        sc = cfg.scenario
+        if cfg.sim.targets:
+            raise UserError(
+                "sim.targets: not allowed with scenario (the SynthAVS episode provides the targets)"
+            )
+        try:
+            ep = generate_episode(sc.split, sc.index, sc.seed)
+        except ValueError as exc:
+            raise UserError(f"scenario.synthavs: {exc}") from None
+        return Scenario(ep.tile, ep.bounds, ep.query.astype(np.float64), ep.targets.astype(float),
+                        nearest_cell(*ep.start), ep.gt_map.astype(np.float64))  # fmt: skip
+    area = cfg.area
+    if area.geotiff is not None:
+        rgb, bounds = read_geotiff(area.geotiff)
+    else:
+        rgb = read_rgb(area.image)
+        bounds = GeoBounds.from_dict(area.bounds)
+    targets = np.array(cfg.sim.targets, dtype=float).reshape(-1, 2) if cfg.sim.targets else None
+    gt = None
+    if cfg.gt_map is not None:
+        gt = np.load(cfg.gt_map, allow_pickle=False)
+        if gt.shape != (24, 24) or not np.all(np.isfinite(gt)):
+            raise UserError(f"gt_map: {cfg.gt_map} must be a finite (24, 24) array, got {gt.shape}")
+    return Scenario(rgb, bounds, None, targets, None, gt)
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise UserError(f"area.image: cannot read {path} as an image (PNG, JPEG, TIFF ...)")
+    if min(bgr.shape[:2]) < 24:
+        raise UserError(f"area.image: {path} is {bgr.shape[1]}x{bgr.shape[0]} px, too small for a 24x24 grid")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def read_geotiff(path: Path) -> tuple[np.ndarray, GeoBounds]:
+    """RGB bands and WGS84 bounds of a GeoTIFF (needs the optional rasterio extra)."""
+    try:
+        import rasterio
+        from rasterio.warp import transform_bounds
+    except ImportError:
+        raise UserError(
+            "area.geotiff needs rasterio: pip install 'search-tta-onboard[geotiff]' "
+            "(or give area.image with area.bounds)"
+        ) from None
+    try:
+        with rasterio.open(path) as ds:
+            if ds.count < 3:
+                raise UserError(f"area.geotiff: {path} has {ds.count} band(s), need RGB (3)")
+            if ds.crs is None:
+                raise UserError(f"area.geotiff: {path} has no CRS; cannot place it on the map")
+            data = ds.read([1, 2, 3])
+            west, south, east, north = transform_bounds(ds.crs, "EPSG:4326", *ds.bounds)
+    except rasterio.errors.RasterioIOError as exc:
+        raise UserError(f"area.geotiff: cannot read {path}: {exc}") from None
+    rgb = np.moveaxis(data, 0, -1)
+    if rgb.dtype != np.uint8:  # e.g. 16-bit reflectances: stretch the 2..98 percentiles to 8 bits
+        lo, hi = np.percentile(rgb, (2, 98))
+        rgb = np.clip((rgb - lo) / max(hi - lo, 1e-9) * 255, 0, 255).astype(np.uint8)
+    return rgb, GeoBounds(south, north, west, east)
+
+
+def load_query(cfg: MissionConfig, scenario: Scenario, bundle) -> np.ndarray:
+    q = cfg.query
+    dim = bundle.manifest.embedding_dim
+    if q.kind == "scenario":
+        emb = scenario.query
+    elif q.kind == "embedding":
+        try:
+            emb = np.load(q.path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise UserError(f"query.embedding: cannot read {q.path} as .npy ({exc})") from None
+    elif q.kind == "name":
+        named = bundle.query_embeddings() if bundle.find("query_embeddings") else {}
+        if q.text not in named:
+            raise UserError(f"query.name: bundle {bundle.root} has no query embedding {q.text!r} "
+                            f"(has: {', '.join(sorted(named)) or 'none'})")  # fmt: skip
+        emb = named[q.text]
+    else:
+        raise UserError(
+            f"query.{q.kind}: bundle {bundle.root} has no {q.kind} query encoder "
+            "(BioCLIP / CLAP export comes later); give query.embedding (a precomputed .npy) instead"
+        )
+    emb = np.asarray(emb, dtype=np.float64).reshape(-1)
+    if emb.shape != (dim,) or not np.all(np.isfinite(emb)) or not np.linalg.norm(emb) > 0:
+        raise UserError(f"query: embedding must be {dim} finite values, not all zero; got shape {emb.shape}")
+    return emb / np.linalg.norm(emb)
+
+
+def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim",
+                speedup: float | None = None) -> MissionParts:  # fmt: skip
+    from onboard.planners import make_planner
+    from onboard.vision.bundle import load_bundle
+    from onboard.vision.encoder import SatelliteEncoder
+
+    scenario = load_scenario(cfg)
+    grid = GeoGrid(scenario.bounds)
+    bundle_dir = cfg.bundle or COMPACT_BUNDLE
+    if not (bundle_dir / "manifest.yaml").exists() and cfg.bundle is None:
+        raise UserError(
+            f"the compact model bundle is missing from this install ({bundle_dir}); give model.bundle"
+        )
+    bundle = load_bundle(bundle_dir)
+    query = load_query(cfg, scenario, bundle)
+    encoder = SatelliteEncoder(bundle, precision=profile.precision, providers=(profile.execution_provider,),
+                               intra_op_threads=profile.threads)  # fmt: skip
+    encoder.encode(scenario.rgb)
+    base = encoder.score_map(query)
+    if base.problem() is not None:
+        raise UserError(f"the model's initial map is unusable: {base.problem()}")
+    tta_update = build_tta(encoder, query, profile) if cfg.tta.enabled else None
+
+    planner = make_planner(cfg.planner)
+    start = cfg.start_cell or scenario.start_cell or (grid.n // 2, grid.n // 2)
+    start = planner.start_cell(tuple(start), grid.n)
+    clock, veh = make_vehicle(vehicle, cfg, grid, start, speedup)
+    source = make_source(cfg, grid, scenario)
+    return MissionParts(
+        cfg=cfg,
+        grid=grid,
+        initial_map=base.planner,
+        planner=planner,
+        vehicle=veh,
+        source=source,
+        clock=clock,
+        tta_update=tta_update,
+        tta_period_steps=cfg.tta.period_steps or profile.tta.period_steps,
+        tta_deadline_s=cfg.tta.deadline_s or profile.tta.deadline_s,
+        start_cell=start,
+        gt_targets=scenario.targets_px,
+        gt_map=scenario.gt_map,
+        satellite_rgb=cv2.resize(scenario.rgb, (grid.frame_px, grid.frame_px), interpolation=cv2.INTER_AREA),
+    )
+
+
+def build_tta(encoder, query: np.ndarray, profile: DeviceProfile):
+    """The TTA update function for the scheduler's worker: samples, step -> planner map."""
+    import torch
+
+    from onboard.vision.tta import TTAEngine
+
+    engine = TTAEngine(encoder, query, scope=profile.tta.scope)
+
+    def update(samples, step):
+        torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
+        return engine.update(samples, step)
+
+    return update
+
+
+def make_vehicle(url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, int], speedup: float | None):
+    """SimVehicle on a sped-up SimClock ("sim"), or MavsdkVehicle for a MAVLink URL (real time)."""
+    from onboard.vehicle.base import GeoPoint
+
+    if url in SIM_VEHICLES:
+        from onboard.vehicle.sim_vehicle import SimVehicle, SimVehicleParams
+
+        speed = cfg.sim.speedup if speedup is None else speedup
+        if not (speed > 0 and math.isfinite(speed)):
+            raise UserError(f"--speedup must be a finite number > 0, got {speed}")
+        clock = SimClock(speedup=speed)
+        home = GeoPoint(*grid.cell_to_latlon(start), 0.0)
+        params = SimVehicleParams(climb_rate_m_s=cfg.sim.climb_rate_m_s, rtl_speed_m_s=cfg.flight.speed_m_s,
+                                  endurance_min=cfg.sim.battery_endurance_min)  # fmt: skip
+        return clock, SimVehicle(clock, home, params)
+    if speedup not in (None, 1.0):
+        raise UserError("--speedup only applies to the simulated vehicle (a real vehicle flies in real time)")
+    from onboard.vehicle.mavsdk_vehicle import MavsdkVehicle, MavsdkVehicleConfig  # lazy: native library
+
+    clock = RealClock()
+    return clock, MavsdkVehicle(
+        MavsdkVehicleConfig(url=url, link_timeout_s=cfg.safety.link_timeout_s), clock=clock
+    )
+
+
+def make_source(cfg: MissionConfig, grid: GeoGrid, scenario: Scenario):
+    from onboard.perception.detections import SimSensorSource
+    from onboard.perception.udp_source import UdpDetectionSource
+
+    if cfg.detections.source == "udp":
+        return UdpDetectionSource(cfg.detections.udp_port, cfg.detections.camera)
+    if scenario.targets_px is None:
+        raise UserError(
+            "detections.source sim needs ground-truth targets: give sim.targets (or use a scenario)"
+        )
+    return SimSensorSource(grid, scenario.targets_px)

@@ -1,0 +1,185 @@
+"""`searchtta run`: fly a search mission (the embedded SynthAVS demo by default)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+from onboard.errors import UserError
+
+DEMO_MISSION_FILE = Path(__file__).resolve().parent.parent / "assets" / "demo" / "mission.yaml"
+# Used when the package ships no demo mission file: a SynthAVS out-of-domain episode, compact model.
+BUILTIN_DEMO = {
+    "name": "demo",
+    "scenario": {"synthavs": {"split": "out", "index": 3, "seed": 0}},
+    "planner": "is",
+    "budget": 256,
+    "output_dir": "runs/demo",
+}
+OUTPUT_FILES = ("events.jsonl", "checkpoint.json", "summary.json", "map_start.png", "map_end.png",
+                "mission.gif", "mission.geojson")  # fmt: skip
+
+EPILOG = """\
+examples:
+  searchtta run                                   # the bundled SynthAVS demo, simulated vehicle
+  searchtta run --mission my.yaml --speedup 20    # your mission, simulated, 20x real time
+  searchtta run --mission my.yaml --vehicle udpin://127.0.0.1:14540   # PX4 over MAVLink (real time)
+  searchtta run --mission my.yaml --resume        # continue a killed mission from its checkpoint
+
+time: with the simulated vehicle, flight runs on a simulated clock --speedup times faster than
+real time, while the TTA worker and its deadline run in real seconds (compute is real). So at a
+speed-up of S an update that takes L s reaches the planner about L*S simulated seconds after it
+was submitted; the events log it as staleness_steps. Lower --speedup for timing-faithful runs.
+"""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="fly a search mission (default: the bundled SynthAVS demo on the simulated vehicle)",
+        description="Fly an autonomous visual-search mission: plan cell by cell, sense, fuse detections, "
+        "refine the map by test-time adaptation in a worker, with safety reactions. Writes an event log, "
+        "summary.json, map PNGs, an animated GIF and GeoJSON to the output directory.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--mission", type=Path, help="mission YAML (default: the bundled SynthAVS demo)")
+    p.add_argument("--vehicle", default="sim",
+                   help="'sim' (in-process SimVehicle, default) or a MAVLink URL such as udpin://127.0.0.1:14540")  # fmt: skip
+    p.add_argument(
+        "--speedup",
+        type=float,
+        help="simulated-clock speed-up for --vehicle sim (default: mission's sim.speedup, 50)",
+    )
+    p.add_argument("--output", type=Path, help="output directory (default: the mission's output_dir)")
+    p.add_argument("--profile", help="device profile name or YAML path (default: the mission's, cpu-default)")
+    p.add_argument("--budget", type=int, help="override the mission budget (moves)")
+    p.add_argument("--planner", choices=("lawnmower", "is", "greedy"), help="override the mission planner")
+    p.add_argument("--no-tta", action="store_true", help="fly on the initial map only")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--resume", action="store_true", help="continue the unfinished mission in the output directory"
+    )
+    g.add_argument(
+        "--fresh", action="store_true", help="discard an unfinished mission in the output directory"
+    )
+    p.add_argument("--json", type=Path, help="also write the summary to this file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def load_config(args):
+    import dataclasses
+
+    from onboard.config import load_mission, parse_mission
+
+    if args.mission is not None:
+        cfg = load_mission(args.mission)
+    elif DEMO_MISSION_FILE.exists():
+        cfg = load_mission(DEMO_MISSION_FILE)
+    else:
+        cfg = parse_mission(BUILTIN_DEMO, "built-in demo mission", Path.cwd())
+    changes = {}
+    if args.output is not None:
+        changes["output_dir"] = args.output
+    if args.profile is not None:
+        changes["profile"] = args.profile
+    if args.budget is not None:
+        if args.budget <= 0:
+            raise UserError(f"--budget must be a positive integer, got {args.budget}")
+        changes["budget"] = args.budget
+    if args.planner is not None:
+        changes["planner"] = args.planner
+    if args.no_tta:
+        changes["tta"] = dataclasses.replace(cfg.tta, enabled=False)
+    return dataclasses.replace(cfg, **changes)
+
+
+def prepare_output(out: Path, resume: bool, fresh: bool) -> dict | None:
+    from onboard.runtime.recorder import read_checkpoint
+
+    ck = read_checkpoint(out)
+    if resume:
+        if ck is None:
+            raise UserError(f"--resume: no checkpoint in {out}")
+        if ck.get("finished"):
+            raise UserError(f"--resume: the mission in {out} already finished ({ck.get('end_reason')})")
+        return ck
+    if ck is not None and not ck.get("finished") and not fresh:
+        n = max(len(ck.get("counts", [])) - 1, 0)
+        raise UserError(
+            f"{out} holds an unfinished mission (step {n}): --resume to continue it, --fresh to start over"
+        )
+    for name in OUTPUT_FILES:
+        (out / name).unlink(missing_ok=True)
+    shutil.rmtree(out / "maps", ignore_errors=True)
+    return None
+
+
+def run(args) -> int:
+    from onboard.config import load_profile
+    from onboard.runtime.assemble import build_parts
+    from onboard.runtime.mission import MissionRunner
+    from onboard.runtime.outputs import write_outputs
+
+    t0 = time.perf_counter()
+    cfg = load_config(args)
+    profile = load_profile(cfg.profile)
+    out = Path(cfg.output_dir)
+    checkpoint = prepare_output(out, args.resume, args.fresh)
+    if args.speedup is not None and not (args.speedup > 0 and math.isfinite(args.speedup)):
+        raise UserError(f"--speedup must be a finite number > 0, got {args.speedup}")
+    parts = build_parts(cfg, profile, vehicle=args.vehicle, speedup=args.speedup)
+    try:
+        runner = MissionRunner(parts, out, checkpoint=checkpoint)
+    except (ValueError, KeyError, OSError) as exc:
+        raise UserError(f"cannot resume from {out}/checkpoint.json: {exc}") from None
+    summary = _fly(runner, cfg, quiet=args.quiet)
+    paths = write_outputs(runner, summary)
+    if args.json is not None:
+        args.json.write_text(json.dumps(summary, indent=2))
+    _report(summary, paths, time.perf_counter() - t0)
+    return 0 if summary["end_reason"] == "budget_end" else 1
+
+
+def _fly(runner, cfg, quiet: bool) -> dict:
+    if quiet:
+        return asyncio.run(runner.run())
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[info]}"), TimeElapsedColumn(), refresh_per_second=4) as bar:  # fmt: skip
+        task = bar.add_task(
+            f"mission {cfg.name}", total=cfg.budget, completed=runner.state.steps_taken, info=""
+        )
+
+        def on_step(step: int) -> None:
+            s = runner.scheduler.stats if runner.scheduler else None
+            info = f"detected {len(runner.detections)}" + (
+                f"  tta {s.applied} applied / {s.fallbacks} fallback" if s else ""
+            )
+            bar.update(task, completed=step, info=info)
+
+        runner.on_step = on_step
+        return asyncio.run(runner.run())
+
+
+def _report(summary: dict, paths: dict, wall_s: float) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"mission {summary['split']}: {summary['end_reason']}", show_header=False)
+    for key in ("steps", "found_pct", "targets_detected", "explored_pct", "flight_time_s", "distance_m",
+                "tta_submitted", "tta_updates_applied", "tta_fallbacks", "tta_latency_mean_s", "loop_lag_max_ms",
+                "wall_s"):  # fmt: skip
+        v = summary.get(key)
+        t.add_row(key, f"{v:.3f}" if isinstance(v, float) else str(v))
+    t.add_row("total wall time (s, incl. model load and outputs)", f"{wall_s:.1f}")
+    for name, p in paths.items():
+        t.add_row(name, str(p))
+    Console().print(t)
