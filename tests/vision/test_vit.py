@@ -6,49 +6,16 @@ import pytest
 import torch
 
 from onboard.errors import UserError
-from onboard.vision.checkpoint import load_hf_directory, load_vit
+from onboard.vision.checkpoint import load_vit
 from onboard.vision.vit import ClipVisionConfig, ClipVisionTransformer, init_weights
+
+from .hf_reference import TINY, hf_model, reference_patches
 
 transformers = pytest.importorskip("transformers")
 
-TINY = dict(
-    image_size=56,
-    patch_size=14,
-    hidden_size=32,
-    intermediate_size=64,
-    num_hidden_layers=3,
-    num_attention_heads=4,
-    projection_dim=16,
-)
-
-
-def _hf_model(seed: int = 0, **overrides):
-    torch.manual_seed(seed)
-    cfg = transformers.CLIPVisionConfig(**{**TINY, **overrides})
-    model = transformers.CLIPVisionModelWithProjection(cfg).eval()
-    with torch.no_grad():  # HF inits LayerNorms to 1/0 and biases to 0: perturb so every weight matters
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.05)
-    return model
-
-
-def _reference_patches(hf_model, pixels: torch.Tensor) -> torch.Tensor:
-    """The reference recipe spelled with HF: last hidden state (pre post-LN) -> projection -> L2, no CLS."""
-    with torch.no_grad():
-        hidden = hf_model.vision_model(pixel_values=pixels).last_hidden_state
-        return torch.nn.functional.normalize(hf_model.visual_projection(hidden), dim=-1)[:, 1:]
-
-
-@pytest.fixture(scope="module")
-def hf_dir(tmp_path_factory):
-    path = tmp_path_factory.mktemp("hf_clip")
-    model = _hf_model()
-    model.save_pretrained(path)
-    return path, model
-
 
 def test_state_dict_keys_match_hf():
-    hf = _hf_model()
+    hf = hf_model()
     ours = ClipVisionTransformer(ClipVisionConfig(**TINY))
     hf_keys = {k for k in hf.state_dict() if not k.endswith("position_ids")}
     assert set(ours.state_dict()) == hf_keys
@@ -58,54 +25,16 @@ def test_state_dict_keys_match_hf():
 
 @pytest.mark.parametrize("act", ["quick_gelu", "gelu"])
 def test_output_equals_hf(act):
-    hf = _hf_model(hidden_act=act)
+    hf = hf_model(hidden_act=act)
     ours = ClipVisionTransformer(ClipVisionConfig(**TINY, hidden_act=act)).eval()
     ours.load_state_dict({k: v for k, v in hf.state_dict().items() if not k.endswith("position_ids")})
     pixels = torch.randn(2, 3, 56, 56)
     with torch.no_grad():
         got = ours(pixels)
-    want = _reference_patches(hf, pixels)
+    want = reference_patches(hf, pixels)
     assert got.shape == (2, 16, 16)
     torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(got.norm(dim=-1), torch.ones(2, 16))
-
-
-def test_load_hf_directory_safetensors(hf_dir):
-    path, hf = hf_dir
-    model = load_hf_directory(path)
-    pixels = torch.randn(1, 3, 56, 56)
-    with torch.no_grad():
-        torch.testing.assert_close(model(pixels), _reference_patches(hf, pixels), atol=1e-5, rtol=1e-5)
-
-
-def test_load_hf_directory_pytorch_bin(tmp_path, hf_dir):
-    path, hf = hf_dir
-    (tmp_path / "config.json").write_text((path / "config.json").read_text())
-    torch.save(hf.state_dict(), tmp_path / "pytorch_model.bin")
-    model = load_hf_directory(tmp_path)
-    pixels = torch.randn(1, 3, 56, 56)
-    with torch.no_grad():
-        torch.testing.assert_close(model(pixels), _reference_patches(hf, pixels), atol=1e-5, rtol=1e-5)
-
-
-def test_load_hf_rejects_wrong_config(tmp_path, hf_dir):
-    path, _ = hf_dir
-    (tmp_path / "config.json").write_text(
-        (path / "config.json").read_text().replace('"hidden_size": 32', '"hidden_size": 64')
-    )
-    (tmp_path / "model.safetensors").write_bytes((path / "model.safetensors").read_bytes())
-    with pytest.raises(UserError, match="shape"):
-        load_hf_directory(tmp_path)
-
-
-def test_load_hf_rejects_missing_weights_and_corrupt_file(tmp_path, hf_dir):
-    path, _ = hf_dir
-    (tmp_path / "config.json").write_text((path / "config.json").read_text())
-    with pytest.raises(UserError, match="no model.safetensors"):
-        load_hf_directory(tmp_path)
-    (tmp_path / "model.safetensors").write_bytes(b"garbage" * 10)
-    with pytest.raises(UserError, match="not a valid safetensors"):
-        load_hf_directory(tmp_path)
 
 
 @pytest.mark.parametrize("split", [0, 1, 2])
