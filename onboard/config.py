@@ -36,9 +36,8 @@ class _Section:
         if data is None:
             data = {}
         if not isinstance(data, dict):
-            raise self.error(
-                prefix.rstrip(".") or "(top level)", f"must be a mapping, got {type(data).__name__}"
-            )
+            key = prefix.rstrip(".") or "(top level)"
+            raise ConfigError(f"{where}: {key}: must be a mapping, got {type(data).__name__}")
         self.data = data
         self.used: set[str] = set()
 
