@@ -66,6 +66,14 @@ def register(sub) -> None:
         help="frame border the sensor never observes (reference environment: 2; 0 = the paper's "
         "lawnmower tables, which evidently count border targets, see docs/bench.md)",
     )
+    p.add_argument(
+        "--model", default=None, metavar="DIR", help="model bundle for synth (default: bundled compact)"
+    )
+    p.add_argument("--precision", default="fp32", choices=["fp32", "int8"], help="trunk precision (synth)")
+    p.add_argument(
+        "--lr-scale", type=float, default=None, help="TTA learning-rate multiplier (default per scope)"
+    )
+    p.add_argument("--last-k", type=int, default=1, help="blocks adapted by --tta-scope last-k (default 1)")
     p.add_argument("--data", default=None, help="AVS-Bench folder (default: shared/data/avs-bench)")
     p.add_argument("--json", default=None, metavar="PATH", help="write results as JSON (+ per-episode CSV)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -143,6 +151,7 @@ def run_bench(
     }
     if opts.tta:
         summary["tta_scope"] = opts.tta_scope
+        summary["tta_lr_scale"] = opts.extra.get("lr_scale")
     rows = [{"index": ep.index, "name": ep.name, **asdict(m)} for ep, m in zip(eps, ordered, strict=True)]
     return summary, rows
 
@@ -165,6 +174,12 @@ def run(args) -> int:
         tta_scope=args.tta_scope,
         data_dir=args.data,
         sensor_border=args.sensor_border,
+        extra={
+            "model": args.model,
+            "precision": args.precision,
+            "lr_scale": args.lr_scale,
+            "last_k": args.last_k,
+        },
     )
     summary, rows = run_bench(opts, args.episodes, args.workers, args.quiet)
     console = Console()

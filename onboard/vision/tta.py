@@ -1,0 +1,128 @@
+"""Test-time adaptation engine: one SPPP-loss Adam step from the base weights, then a new map.
+
+    engine = TTAEngine(encoder, query, scope="head")       # regions fitted once, here
+    planner_map = engine.update(samples, step)             # samples: [((row, col), c_i), ...]
+
+Scopes (what is adapted; everything else is frozen and its activations cached once per tile):
+- `head`   the bundle's head: transformer blocks [split, L) + projection, on the cached trunk
+           tokens (the trunk never re-runs).
+- `last-k` only the last k blocks of the head + projection; the earlier head blocks run once.
+- `full`   the whole encoder in torch (the reference procedure, for comparison): needs the full
+           weights and the preprocessed tile.
+Each update resets to the base weights with a fresh Adam optimiser (reference section 4). The
+loss needs only the visited patches, so the last block computes only those query tokens; the
+map regeneration afterwards runs every token without gradients.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from onboard.core.regions import Regions, select_regions
+from onboard.core.scoremap import ScoreMap, to_grid
+from onboard.core.sppp import learning_rate, negative_weights, sample_indices, sppp_loss
+from onboard.errors import UserError
+from onboard.vision.vit import ClipVisionTransformer, _run_head
+
+SCOPES = ("head", "last-k", "full")
+# Multipliers of the reference schedule (1e-6 -> 1e-5), chosen per scope by `searchtta bench
+# --suite synth` sweeps on the compact model (docs/tta.md). The reference value (1.0) was tuned
+# for ViT-L/14 full fine-tuning; one Adam step moves every weight by about lr, so a small model
+# adapted in a few layers needs a larger step to change its map measurably.
+DEFAULT_LR_SCALE = {"head": 300.0, "last-k": 300.0, "full": 300.0}
+
+
+class TTAEngine:
+    def __init__(
+        self,
+        encoder,
+        query: np.ndarray,
+        scope: str = "head",
+        lr_scale: float | None = None,
+        last_k: int = 1,
+        full_model: ClipVisionTransformer | None = None,
+        pixels: np.ndarray | None = None,
+        regions: Regions | None = None,
+        seed: int = 0,
+    ) -> None:
+        if scope not in SCOPES:
+            raise UserError(f"unknown TTA scope {scope!r}; choose one of {', '.join(SCOPES)}")
+        self.scope = scope
+        self.grid = int(encoder.grid)
+        self.logit_scale = float(encoder.logit_scale)
+        self.lr_scale = DEFAULT_LR_SCALE[scope] if lr_scale is None else float(lr_scale)
+        if not self.lr_scale > 0:
+            raise UserError(f"TTA lr scale must be > 0, got {self.lr_scale}")
+        q = np.asarray(query, dtype=np.float32).reshape(-1)
+        if not np.all(np.isfinite(q)) or np.linalg.norm(q) == 0:
+            raise UserError("TTA query embedding must be finite and non-zero")
+        self.query = torch.from_numpy(q / np.linalg.norm(q))
+        self.regions = regions if regions is not None else select_regions(encoder.patch_embeddings(), seed)
+        self.last_loss: float | None = None
+        self.last_scores: ScoreMap | None = None
+        self._build(encoder, scope, last_k, full_model, pixels)
+        self._base = [p.detach().clone() for p in self.params]
+
+    # -------------------------------------------------------------------------------------------
+    def _build(self, encoder, scope, last_k, full_model, pixels) -> None:
+        if scope == "full":
+            if full_model is None or pixels is None:
+                raise UserError("TTA scope 'full' needs the full torch weights and the tile (bench only)")
+            self.model = full_model.float().train(False)
+            px = torch.from_numpy(np.ascontiguousarray(pixels, dtype=np.float32))
+            self.params = [p for p in self.model.parameters()]
+            self._forward = lambda idx: self.model.forward_head(self.model.forward_trunk(px), idx)[0]
+            return
+        head = encoder.build_torch_head().train(False)
+        tokens = encoder.trunk_tokens()
+        layers = list(head.vision_model.encoder.layers.values())
+        if scope == "last-k":
+            if not 1 <= last_k <= len(layers):
+                raise UserError(f"last_k must be in 1..{len(layers)} (head blocks), got {last_k}")
+            with torch.no_grad():
+                for layer in layers[:-last_k]:
+                    tokens = layer(tokens)
+            layers = layers[-last_k:]
+        for p in head.parameters():
+            p.requires_grad_(False)
+        self.params = [p for layer in layers for p in layer.parameters()] + list(
+            head.visual_projection.parameters()
+        )
+        for p in self.params:
+            p.requires_grad_(True)
+        cached, config, proj = tokens.detach(), head.config, head.visual_projection
+        self.model = head
+        self._forward = lambda idx: _run_head(config, layers, proj, cached, idx)[0]
+
+    def _reset(self) -> None:
+        with torch.no_grad():
+            for p, base in zip(self.params, self._base, strict=True):
+                p.copy_(base)
+
+    def scores(self, query_index: torch.Tensor | None = None) -> torch.Tensor:
+        emb = self._forward(query_index)
+        return torch.sigmoid(self.logit_scale * (emb @ self.query))
+
+    # -------------------------------------------------------------------------------------------
+    def update(self, samples: Sequence, step: int) -> np.ndarray:
+        """One reset + Adam step on the SPPP loss over `samples`; returns the new planner map."""
+        idx, counts = sample_indices(samples, self.grid)
+        if idx.size == 0:
+            raise ValueError("TTA update needs at least one sample")
+        a_neg = negative_weights(idx, self.regions.labels)
+        self._reset()
+        optimiser = torch.optim.Adam(self.params, lr=learning_rate(step, self.lr_scale))
+        unique, inverse = np.unique(idx, return_inverse=True)
+        p = self.scores(torch.from_numpy(unique))[torch.from_numpy(inverse)]
+        loss = sppp_loss(p, torch.from_numpy(counts).float(), torch.from_numpy(a_neg).float(), xp=torch)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        with torch.no_grad():
+            probs = self.scores().double().numpy()
+        self.last_loss = float(loss.detach())
+        self.last_scores = ScoreMap.from_probabilities(to_grid(probs, self.grid))
+        return self.last_scores.planner

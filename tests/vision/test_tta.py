@@ -1,0 +1,86 @@
+import numpy as np
+import pytest
+import torch
+
+from onboard.bench.synth_suite import _tta_adapter  # noqa: F401  (import check)
+from onboard.core.regions import Regions
+from onboard.errors import UserError
+from onboard.vision.bundle import load_bundle
+from onboard.vision.encoder import SatelliteEncoder
+from onboard.vision.preprocess import preprocess_rgb
+from onboard.vision.tta import TTAEngine
+
+
+@pytest.fixture()
+def encoder(tiny_bundle_dir):
+    enc = SatelliteEncoder(load_bundle(tiny_bundle_dir), intra_op_threads=1)
+    rng = np.random.default_rng(3)
+    enc.encode(rng.integers(0, 255, size=(56, 56, 3), dtype=np.uint8))
+    return enc
+
+
+QUERY = np.random.default_rng(5).normal(size=16)
+SAMPLES = [((0, 0), 0), ((0, 1), 0), ((1, 1), 2), ((0, 1), 0)]
+REGIONS = Regions(np.array([0] * 8 + [1] * 8), 2)
+
+
+def test_update_resets_to_base_between_updates(encoder):
+    eng = TTAEngine(encoder, QUERY, lr_scale=3000, regions=REGIONS)
+    base = [p.detach().clone() for p in eng.params]
+    m1 = eng.update(SAMPLES, 100)
+    changed = any(not torch.equal(p, b) for p, b in zip(eng.params, base, strict=True))
+    m_other = eng.update([((3, 3), 1)], 100)
+    m2 = eng.update(SAMPLES, 100)
+    assert changed and np.allclose(m1, m2) and not np.allclose(m1, m_other)
+    fresh = TTAEngine(encoder, QUERY, lr_scale=3000, regions=REGIONS).update(SAMPLES, 100)
+    assert np.allclose(m1, fresh)
+
+
+def test_positive_raises_its_cell(encoder):
+    eng = TTAEngine(encoder, QUERY, lr_scale=3000, regions=REGIONS)
+    before = eng.scores().detach().numpy().reshape(4, 4)
+    eng.update([((2, 2), 3)], 300)
+    after = eng.last_scores.probabilities
+    assert after[2, 2] > before[2, 2]
+
+
+def test_subset_tokens_give_the_same_gradient_as_all(encoder):
+    eng = TTAEngine(encoder, QUERY, regions=REGIONS)
+    idx = torch.tensor([1, 5, 6])
+    g_sub = torch.autograd.grad(eng.scores(idx).sum(), eng.params)
+    g_all = torch.autograd.grad(eng.scores()[idx].sum(), eng.params)
+    for a, b in zip(g_sub, g_all, strict=True):
+        assert torch.allclose(a, b, atol=1e-6)
+
+
+def test_scopes_agree_on_a_one_block_head(encoder, tiny_vit):
+    head = TTAEngine(encoder, QUERY, scope="head", lr_scale=3000, regions=REGIONS)
+    last = TTAEngine(encoder, QUERY, scope="last-k", last_k=1, lr_scale=3000, regions=REGIONS)
+    assert np.allclose(head.update(SAMPLES, 50), last.update(SAMPLES, 50), atol=1e-5)
+    pixels = preprocess_rgb(np.random.default_rng(3).integers(0, 255, size=(56, 56, 3), dtype=np.uint8), 56)
+    import copy
+
+    full = TTAEngine(
+        encoder,
+        QUERY,
+        scope="full",
+        full_model=copy.deepcopy(tiny_vit),
+        pixels=pixels,
+        lr_scale=3000,
+        regions=REGIONS,
+    )
+    full.update(SAMPLES, 50)
+    assert full.last_loss == pytest.approx(head.last_loss, rel=1e-4)  # same forward at the base weights
+    assert len(full.params) > len(head.params)
+
+
+def test_bad_inputs(encoder):
+    with pytest.raises(UserError):
+        TTAEngine(encoder, QUERY, scope="nope")
+    with pytest.raises(UserError):
+        TTAEngine(encoder, np.zeros(16))
+    with pytest.raises(UserError):
+        TTAEngine(encoder, QUERY, scope="full")
+    eng = TTAEngine(encoder, QUERY, regions=REGIONS)
+    with pytest.raises(ValueError):
+        eng.update([], 3)
