@@ -23,6 +23,7 @@ class LoopLagMonitor:
         self.over_50ms = 0
         self._sum = 0.0
         self._clock = RealClock()
+        self.worst: list[tuple[float, float]] = []  # (lag_s, time.time() at wake-up), the 5 largest
 
     async def run(self) -> None:
         while True:
@@ -33,6 +34,8 @@ class LoopLagMonitor:
             self._sum += lag
             self.max_lag_s = max(self.max_lag_s, lag)
             self.over_50ms += lag > 0.05
+            if len(self.worst) < 5 or lag > self.worst[-1][0]:
+                self.worst = sorted([*self.worst, (lag, time.time())], reverse=True)[:5]
 
     @property
     def mean_lag_s(self) -> float:
@@ -44,4 +47,5 @@ class LoopLagMonitor:
             "loop_lag_mean_ms": round(1000.0 * self.mean_lag_s, 3),
             "loop_lag_samples": self.samples,
             "loop_lag_over_50ms": self.over_50ms,
+            "loop_lag_worst": [{"ms": round(1000.0 * lag, 3), "wall": round(t, 4)} for lag, t in self.worst],
         }

@@ -110,6 +110,8 @@ class MissionRunner:
         t_wall0 = time.perf_counter()
         self.log("mission_start", session=self.session, name=self.cfg.name, budget=self.cfg.budget,
                  planner=self.cfg.planner, resumed_at_step=self.state.steps_taken)  # fmt: skip
+        if self.scheduler is not None:  # pre-flight, before lag is measured: one-off start-up costs
+            self.scheduler.warm_up(self.state.position)
         tasks = [asyncio.create_task(self.lag.run(), name="loop-lag")]
         try:
             async with self.vehicle, self.p.source:

@@ -36,7 +36,9 @@ class EventLog:
     def __init__(self, path: Path, clock: Clock) -> None:
         self.path, self.clock = Path(path), clock
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        torn = self.path.exists() and self.path.stat().st_size > 0 and not self.path.read_bytes().endswith(b"\n")
+        torn = (
+            self.path.exists() and self.path.stat().st_size > 0 and not self.path.read_bytes().endswith(b"\n")
+        )
         self._fh = self.path.open("a", encoding="utf-8")
         if torn:  # a killed run may have left half a line: keep it on its own line, start clean
             self._fh.write("\n")

@@ -126,6 +126,24 @@ class TTAScheduler:
             return
         self._submit(step, list(samples))
 
+    def warm_up(self, cell: tuple[int, int]) -> float | None:
+        """Run one update before the mission, in the worker, and wait for it (result discarded).
+
+        The first update pays one-off costs (lazy imports, allocator and thread-pool start-up) that
+        hold the GIL for 100+ ms and would show up as loop lag mid-flight. Returns its latency in
+        seconds, or None if it raised (logged; in-flight updates will then fall back).
+        """
+        t0 = time.perf_counter()
+        try:
+            self._executor.submit(self.update, [(cell, 0)], 0).result()
+        except Exception as exc:
+            self.log("tta_warmup_failed", error=f"{type(exc).__name__}: {exc}"[:200])
+            return None
+        latency = time.perf_counter() - t0
+        self.log("tta_warmup", latency_s=round(latency, 4), deadline_s=self.deadline_s,
+                 over_deadline=latency > self.deadline_s)  # fmt: skip
+        return latency
+
     def take_new_map(self, step: int) -> np.ndarray | None:
         """The newest guarded map, once, at a step boundary (None if nothing new)."""
         if self._ready is None:
