@@ -73,7 +73,9 @@ class MavsdkVehicleConfig:
     watchdog_timeout_s: float | None = 5.0  # None: no watchdog
     watchdog_action: str = "hold"  # or "rtl"
     link_timeout_s: float = 3.0  # no position for this long in flight -> link lost
-    mode_grace_s: float = 2.0  # time PX4 gets to show a commanded mode
+    # Time PX4 gets to show a commanded mode. Longer than MAVSDK's 3 s heartbeat timeout, so that a
+    # link that dies right after a command reads as link loss and not as a takeover on a stale mode.
+    mode_grace_s: float = 3.5
     offboard_rate_hz: float = 10.0  # how often the offboard carrot moves
     executor_threads: int = 16
     route_mavsdk_log: bool = True  # MAVSDK's own log -> Python logging ("mavsdk"), not stdout
@@ -129,6 +131,7 @@ class MavsdkVehicle(Vehicle):
         self._expected_since = 0.0
         self._expected_seen = False
         self._offboard_on = False
+        self._reposition_active = False
         self._mission_alt_m: float | None = None
         self._speed_m_s: float | None = None
         self._watchdog: StallWatchdog | None = None
@@ -302,8 +305,8 @@ class MavsdkVehicle(Vehicle):
 
     def _check_mode(self) -> None:
         expected, mode = self._expected, self._telem.flight_mode
-        if expected is None or self._fault is not None or not self._telem.armed:
-            return
+        if expected is None or self._fault is not None or not self._telem.armed or not self._telem.connected:
+            return  # without heartbeats the mode is stale: that is link loss, not a takeover
         if mode in expected:
             self._expected_seen = True
             return
@@ -445,7 +448,9 @@ class MavsdkVehicle(Vehicle):
 
         def reached() -> bool:
             pos = self._telem.position
-            return pos is not None and self._telem.in_air and pos.rel_alt_m >= target
+            # PX4 ends AUTO.TAKEOFF in HOLD once at altitude; commanding earlier would cut it short
+            done = self._telem.flight_mode != "TAKEOFF"
+            return pos is not None and self._telem.in_air and pos.rel_alt_m >= target and done
 
         await self._wait_until(
             reached, self.config.takeoff_timeout_s, f"takeoff: {altitude_m:g} m not reached"
@@ -476,6 +481,7 @@ class MavsdkVehicle(Vehicle):
         await self._call(
             "goto", lambda: self._action.goto_location(target.lat, target.lon, abs_alt, math.nan)
         )
+        self._reposition_active = True
         if speed_m_s != self._speed_m_s:  # after the goto: the mode change to HOLD may reset PX4's speed
             await self._call("set speed", lambda: self._action.set_current_speed(speed_m_s))
             self._speed_m_s = speed_m_s
@@ -518,6 +524,7 @@ class MavsdkVehicle(Vehicle):
             await self._clock.sleep(1.0 / self.config.offboard_rate_hz)
 
     async def _leave_offboard(self) -> None:
+        self._reposition_active = False
         if self._carrot is not None:
             self._carrot.cancel()
             self._carrot = None
@@ -532,6 +539,12 @@ class MavsdkVehicle(Vehicle):
             await self._call("hold (stop offboard)", self._offboard.stop)  # stops the stream, then HOLD
         else:
             await self._call("hold", self._action.hold)
+            pos = self._telem.position
+            if self._reposition_active and pos is not None and math.isfinite(self._abs_alt_m):
+                # PX4 flies a reposition in HOLD, so a HOLD while in HOLD would not stop it: pin here
+                here = (pos.lat, pos.lon, self._abs_alt_m, math.nan)
+                await self._call("hold position", lambda: self._action.goto_location(*here))
+        self._reposition_active = False
 
     async def return_to_launch(self) -> None:
         self._guard(safety_command=True)

@@ -40,6 +40,7 @@ class MissionTransfer:
         self._on_stored = on_stored
         self.stored: dict[int, list] = {mav.MAV_MISSION_TYPE_MISSION: [], mav.MAV_MISSION_TYPE_FENCE: []}
         self._upload: _Upload | None = None
+        self._last_done: tuple[int, int, tuple[int, int]] | None = None
 
     def handle(self, msg, wall_now: float) -> None:
         kind = msg.get_type()
@@ -96,7 +97,12 @@ class MissionTransfer:
 
     def _item(self, msg, wall_now: float) -> None:
         up = self._upload
-        if up is None or msg.mission_type != up.mission_type:
+        if up is None:
+            done = self._last_done
+            if done and done[0] == msg.mission_type and msg.seq == done[1] - 1:
+                self._ack(done[2], mav.MAV_MISSION_ACCEPTED, done[0])  # our ACK was lost: say it again
+            return
+        if msg.mission_type != up.mission_type:
             return
         if msg.seq != len(up.items):
             self._request(up, wall_now)  # duplicate or out of order: ask again for the one we need
@@ -111,6 +117,7 @@ class MissionTransfer:
             self._request(up, wall_now)
             return
         self._upload = None
+        self._last_done = (up.mission_type, up.count, up.partner)
         self.stored[up.mission_type] = up.items
         self._on_stored(up.mission_type, up.items)
         self._ack(up.partner, mav.MAV_MISSION_ACCEPTED, up.mission_type)

@@ -371,7 +371,9 @@ class VehicleModel:
             self._landed_t = self.t
             self.say("Landing detected")
             return
-        if self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF and target is not None:
+        if self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF and self.mode != "TAKEOFF":
+            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR  # takeoff interrupted by another mode
+        elif self.landed_state == mav.MAV_LANDED_STATE_TAKEOFF and target is not None:
             if abs(target[2] - self.pos[2]) <= ARRIVE_M:
                 self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
                 self.set_mode("HOLD")
