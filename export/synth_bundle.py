@@ -1,0 +1,73 @@
+"""Write the compact encoder's model bundle (the embedded default `onboard/assets/compact`).
+
+Uses the project exporter (`export.satellite.export_bundle`: ONNX trunk + head in fp32 and
+int8, safetensors head, parity report, manifest with sha256 of every file). fp16 variants are
+left out: they only pay off on GPUs and would double the shipped size. Parity is measured on
+real SynthAVS tiles with the species prototypes as queries, which are also shipped
+(queries.safetensors, one 512-d vector per species name).
+
+The whole encoder's weights are added as `full.safetensors` (for full-scope TTA comparisons in
+the bench); its sha256 is recorded in the manifest's `extra.full_weights`.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from onboard.bench.synthavs import WORLD_SEED, generate_episode, species_bank
+from onboard.vision.bundle import sha256_of
+from onboard.vision.vit import ClipVisionTransformer
+
+BUNDLE_NAME = "synthavs-compact"
+FULL_WEIGHTS = "full.safetensors"  # the name onboard.bench.synth_suite looks for
+
+
+def write_compact_bundle(
+    model: ClipVisionTransformer,
+    out_dir: Path,
+    training: dict | None = None,
+    overwrite: bool = True,
+    progress=None,
+) -> dict:
+    """Export `model` into out_dir/compact; returns a small summary (files, sizes, parity)."""
+    from export.satellite import export_bundle
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    full = out_dir / FULL_WEIGHTS
+    model.save_safetensors(full)
+    bundle_dir = out_dir / "compact"
+    tiles = [generate_episode(split, i).tile for split, i in (("in", 0), ("in", 1), ("out", 0), ("out", 1))]
+    queries = {sp.name: sp.prototype for sp in species_bank()}
+    extra = {
+        "trained_on": f"SynthAVS train split, in-domain species only (world seed {WORLD_SEED})",
+        "objective": "patch-level multi-positive contrastive (temperature 0.07) + sigmoid calibration",
+        "full_weights": {"path": FULL_WEIGHTS, "sha256": sha256_of(full)},
+        "training": {k: v for k, v in (training or {}).items() if k != "history"},
+    }
+    result = export_bundle(
+        model,
+        bundle_dir,
+        split_block=model.config.num_hidden_layers - 1,
+        name=BUNDLE_NAME,
+        description="Compact CLIP-style satellite encoder trained on SynthAVS (embedded default).",
+        int8=True,
+        fp16=False,
+        query_embeddings=queries,
+        extra_manifest=extra,
+        parity_images=tiles,
+        overwrite=overwrite,
+        progress=progress,
+    )
+    shutil.copy2(full, bundle_dir / FULL_WEIGHTS)
+    sizes = {p.name: p.stat().st_size for p in sorted(bundle_dir.iterdir()) if p.is_file()}
+    return {
+        "bundle_dir": str(bundle_dir),
+        "bytes_total": sum(sizes.values()),
+        "files": sizes,
+        "dropped_precisions": result.dropped,
+        "parity": {
+            p.variant: {"min_cosine": p.min_cosine, "score_map_rmse": p.score_map_rmse} for p in result.parity
+        },
+    }
