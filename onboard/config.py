@@ -146,6 +146,15 @@ class DeviceProfile:
     expected_latency_s: dict[str, float] = field(default_factory=dict)
     latency_source: str = ""
     path: Path | None = None
+    # Added for `searchtta profile` (docs/profiles.md); optional, so older profiles still load.
+    description: str = ""
+    latency_notes: dict[str, str] = field(default_factory=dict)  # per-figure source: published/estimated
+    budgets: dict[str, float] = field(default_factory=dict)  # BUDGET_KEYS -> limit checked by the profiler
+
+
+# Limits `searchtta profile` checks: *_s and *_mb are maxima, min_speedup_vs_reference a minimum.
+BUDGET_KEYS = ("first_map_s", "tta_update_s", "kmeans_s", "planner_step_s", "peak_rss_mb",
+               "min_speedup_vs_reference")  # fmt: skip
 
 
 def load_profile(name_or_path: str | Path) -> DeviceProfile:
@@ -161,7 +170,7 @@ def load_profile(name_or_path: str | Path) -> DeviceProfile:
     tta = TTAProfile(
         period_steps=t.pos_int("period_steps", 20),
         deadline_s=t.num("deadline_s", 5.0, lo=0.0, lo_open=True),
-        scope=t.text("scope", "head", choices=("head", "full")),
+        scope=t.text("scope", "head", choices=("head", "last-k", "full")),
     )
     t.check_unknown()
     lat = s.sub("expected_latency_s")
@@ -173,11 +182,25 @@ def load_profile(name_or_path: str | Path) -> DeviceProfile:
         threads=s.pos_int("threads", 2),
         tta=tta,
         expected_latency_s=latencies,
-        latency_source=s.text("latency_source", ""),
+        latency_source=s.text("latency_source") or "",
         path=p,
+        description=s.text("description") or "",
+        latency_notes=_latency_notes(s.sub("latency_notes")),
+        budgets=_budgets(s.sub("budgets")),
     )
     s.check_unknown()
     return profile
+
+
+def _latency_notes(n: _Section) -> dict[str, str]:
+    return {str(k): n.text(str(k), required=True) for k in n.data}
+
+
+def _budgets(b: _Section) -> dict[str, float]:
+    for k in b.data:
+        if k not in BUDGET_KEYS:
+            raise b.error(str(k), f"unknown budget (known: {', '.join(BUDGET_KEYS)})")
+    return {str(k): b.num(str(k), required=True, lo=0.0, lo_open=True) for k in b.data}
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,30 @@
+# x86-64 Linux box with 8 CPU cores and no accelerator. Schema: docs/profiles.md.
+name: x86-cpu-8
+description: "x86-64 CPU, 8 cores, onnxruntime CPU EP with the int8 trunk; TTA head in torch fp32"
+execution_provider: CPUExecutionProvider
+precision: int8
+threads: 8
+tta:
+  period_steps: 20
+  deadline_s: 1.0
+  scope: head
+expected_latency_s:
+  first_map: 1.2
+  tta_update: 0.17
+  tta_update_reference: 12.0
+  kmeans: 0.2
+  planner_step: 0.001
+latency_notes:
+  first_map: "estimated, scaled from the x86-cpu-2 figures by 8/2 cores at ~80% parallel efficiency"
+  tta_update: "estimated, scaled from the x86-cpu-2 figures by 8/2 cores at ~75% parallel efficiency"
+  tta_update_reference: "estimated, scaled from the x86-cpu-2 figures by 8/2 cores at ~80% parallel efficiency"
+  kmeans: "estimated: OpenCV k-means is partly multi-threaded, silhouettes are numpy (BLAS)"
+  planner_step: "estimated: single-threaded numpy, same as 2 cores"
+latency_source: "estimates scaled from x86-cpu-2; re-measure with `searchtta profile --profile x86-cpu-8`"
+budgets:
+  first_map_s: 10.0
+  tta_update_s: 0.25
+  kmeans_s: 1.0
+  planner_step_s: 0.05
+  peak_rss_mb: 6000
+  min_speedup_vs_reference: 25
