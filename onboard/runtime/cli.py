@@ -140,10 +140,15 @@ def run(args) -> int:
     except (ValueError, KeyError, OSError) as exc:
         raise UserError(f"cannot resume from {out}/checkpoint.json: {exc}") from None
     summary = _fly(runner, cfg, quiet=args.quiet)
+    summary["startup_s"] = round(runner.started_wall - t0, 3)  # config, scenario, model, map, TTA warm-up
+    t_out = time.perf_counter()
     paths = write_outputs(runner, summary)
+    summary["outputs_s"] = round(time.perf_counter() - t_out, 3)
+    summary["total_wall_s"] = round(time.perf_counter() - t0, 3)
+    paths["summary"].write_text(json.dumps(summary, indent=2))
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2))
-    _report(summary, paths, time.perf_counter() - t0)
+    _report(summary, paths)
     return 0 if summary["end_reason"] == "budget_end" else 1
 
 
@@ -169,17 +174,16 @@ def _fly(runner, cfg, quiet: bool) -> dict:
         return asyncio.run(runner.run())
 
 
-def _report(summary: dict, paths: dict, wall_s: float) -> None:
+def _report(summary: dict, paths: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
     t = Table(title=f"mission {summary['split']}: {summary['end_reason']}", show_header=False)
     for key in ("steps", "found_pct", "targets_detected", "explored_pct", "flight_time_s", "distance_m",
                 "tta_submitted", "tta_updates_applied", "tta_fallbacks", "tta_latency_mean_s", "loop_lag_max_ms",
-                "wall_s"):  # fmt: skip
+                "wall_s", "startup_s", "outputs_s", "total_wall_s"):  # fmt: skip
         v = summary.get(key)
         t.add_row(key, f"{v:.3f}" if isinstance(v, float) else str(v))
-    t.add_row("total wall time (s, incl. model load and outputs)", f"{wall_s:.1f}")
     for name, p in paths.items():
         t.add_row(name, str(p))
     Console().print(t)

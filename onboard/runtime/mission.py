@@ -112,6 +112,7 @@ class MissionRunner:
                  planner=self.cfg.planner, resumed_at_step=self.state.steps_taken)  # fmt: skip
         if self.scheduler is not None:  # pre-flight, before lag is measured: one-off start-up costs
             self.scheduler.warm_up(self.state.position)
+        self.started_wall = time.perf_counter()
         tasks = [asyncio.create_task(self.lag.run(), name="loop-lag")]
         try:
             async with self.vehicle, self.p.source:

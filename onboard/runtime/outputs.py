@@ -159,7 +159,9 @@ def write_outputs(r: MissionRunner, summary: dict) -> dict[str, Path]:
     cv2.imwrite(str(paths["map_end"]), cv2.cvtColor(render_frame(r, last, found_at(last)), cv2.COLOR_RGB2BGR))
     steps = sorted(set(np.linspace(0, last, min(GIF_FRAMES, last + 1)).astype(int).tolist()) | set(
         v for v in r.map_versions if v <= last))  # fmt: skip
-    frames = [Image.fromarray(render_frame(r, s, found_at(s))) for s in steps]
+    # Fast-octree palettes per frame: Pillow's default quantiser takes ~0.1 s per textured frame.
+    frames = [Image.fromarray(render_frame(r, s, found_at(s))).quantize(192, method=Image.Quantize.FASTOCTREE)
+              for s in steps]  # fmt: skip
     frames[0].save(paths["gif"], save_all=True, append_images=frames[1:], duration=GIF_FRAME_MS, loop=0,
                    optimize=False)  # fmt: skip
     paths["geojson"].write_text(json.dumps(geojson(r)))
