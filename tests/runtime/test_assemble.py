@@ -1,0 +1,46 @@
+"""Mission assembly: area sources (image + bounds, GeoTIFF through the optional rasterio extra)."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from onboard.errors import UserError
+from onboard.runtime.assemble import read_geotiff, read_rgb
+
+
+def test_read_rgb_checks_the_file(tmp_path):
+    import cv2
+
+    p = tmp_path / "a.png"
+    img = np.zeros((40, 50, 3), np.uint8)
+    img[..., 2] = 255  # red in BGR
+    cv2.imwrite(str(p), img)
+    rgb = read_rgb(p)
+    assert rgb.shape == (40, 50, 3) and rgb[0, 0].tolist() == [255, 0, 0]
+    (tmp_path / "bad.png").write_bytes(b"not an image")
+    with pytest.raises(UserError, match="cannot read"):
+        read_rgb(tmp_path / "bad.png")
+
+
+def test_geotiff_in_utm_gives_wgs84_bounds(tmp_path):
+    rasterio = pytest.importorskip("rasterio")
+    from affine import Affine
+
+    p = tmp_path / "area.tif"
+    data = np.random.default_rng(0).integers(0, 255, size=(3, 64, 64), dtype=np.uint8)
+    # 64 px at 40 m in UTM 56S (Sydney): a 2.56 km square
+    with rasterio.open(p, "w", driver="GTiff", width=64, height=64, count=3, dtype="uint8", crs="EPSG:32756",
+                       transform=Affine(40, 0, 330000, 0, -40, 6260000)) as ds:  # fmt: skip
+        ds.write(data)
+    rgb, bounds = read_geotiff(p)
+    assert rgb.shape == (64, 64, 3) and np.array_equal(rgb[..., 0], data[0])
+    assert -34.0 < bounds.min_lat < bounds.max_lat < -33.6 and 151.0 < bounds.min_lon < bounds.max_lon < 151.3
+
+
+def test_geotiff_without_rasterio_names_the_extra(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "rasterio", None)
+    with pytest.raises(UserError, match=r"search-tta-onboard\[geotiff\]"):
+        read_geotiff(tmp_path / "x.tif")
