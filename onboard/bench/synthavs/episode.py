@@ -99,11 +99,30 @@ def _prior_for(species: Species, rng: np.random.Generator) -> LandcoverPrior:
     )
 
 
+# Land regions (lat range, lon range) that tiles are placed in, so bounds are plausible places.
+_LAND_REGIONS = (
+    ((45.0, 54.0), (0.0, 20.0)),  # central Europe
+    ((33.0, 44.0), (-95.0, -78.0)),  # eastern United States
+    ((49.5, 54.0), (-114.0, -98.0)),  # Canadian prairies
+    ((-20.0, -8.0), (-52.0, -42.0)),  # central Brazil
+    ((-37.0, -31.0), (-64.0, -59.0)),  # Argentine pampas
+    ((8.0, 13.0), (-8.0, 8.0)),  # West African savanna
+    ((-29.0, -24.0), (24.0, 31.0)),  # South African highveld
+    ((19.0, 27.0), (75.0, 84.0)),  # northern India
+    ((27.0, 36.0), (106.0, 116.0)),  # eastern China
+    ((-37.0, -30.0), (143.0, 150.0)),  # south-eastern Australia
+)
+
+
 def _bounds(rng: np.random.Generator) -> GeoBounds:
-    lat = float(rng.uniform(-45.0, 60.0))
-    lon = float(rng.uniform(-170.0, 170.0))
+    # Two uniform draws: the first picks the region and the latitude within it, the second the longitude.
+    a, b = rng.random(), rng.random()
+    region, frac = divmod(a * len(_LAND_REGIONS), 1.0)
+    (lat_lo, lat_hi), (lon_lo, lon_hi) = _LAND_REGIONS[int(region)]
+    lat = lat_lo + frac * (lat_hi - lat_lo)
+    lon = lon_lo + b * (lon_hi - lon_lo)
     half_lat = 0.5 * TILE_SPAN_M / _METRES_PER_DEG_LAT
-    half_lon = half_lat / np.cos(np.radians(lat))
+    half_lon = float(half_lat / np.cos(np.radians(lat)))
     return GeoBounds(lat - half_lat, lat + half_lat, lon - half_lon, lon + half_lon)
 
 

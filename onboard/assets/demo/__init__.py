@@ -1,0 +1,1 @@
+"""Bundled demo scenario (data files; see mission.yaml)."""
