@@ -7,6 +7,7 @@ import asyncio
 import json
 import math
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -149,7 +150,13 @@ def run(args) -> int:
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2))
     _report(summary, paths)
-    return 0 if summary["end_reason"] == "budget_end" else 1
+    if summary["end_reason"] != "budget_end":
+        print(
+            f"searchtta run: mission ended early: {summary['end_reason']}: {summary['end_detail']}",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
 
 
 def _fly(runner, cfg, quiet: bool) -> dict:

@@ -81,6 +81,7 @@ class MissionRunner:
             self.grid, self.cfg.detections.min_confidence, self.cfg.detections.dedupe_radius_m
         )
         self.end_reason: str | None = None
+        self.end_detail = ""
         self.on_step = None  # optional callback(step) for progress displays
         self.session = 1
         self.wall_prev_s = 0.0
@@ -115,12 +116,17 @@ class MissionRunner:
         self.started_wall = time.perf_counter()
         tasks = [asyncio.create_task(self.lag.run(), name="loop-lag")]
         try:
-            async with self.vehicle, self.p.source:
-                tasks.append(asyncio.create_task(self.watch.run(), name="telemetry-watch"))
-                try:
-                    await self._fly()
-                except MissionAbort as abort:
-                    await self._react(abort.reason, abort.detail)
+            try:
+                async with self.vehicle, self.p.source:
+                    tasks.append(asyncio.create_task(self.watch.run(), name="telemetry-watch"))
+                    try:
+                        await self._fly()
+                    except MissionAbort as abort:
+                        await self._react(abort.reason, abort.detail)
+            except (VehicleError, OSError) as exc:  # connect / disconnect / detector socket failed
+                self.end_reason = self.end_reason or "vehicle_error"
+                self.end_detail = f"{type(exc).__name__}: {exc}"
+                self.log("mission_abort", reason=self.end_reason, detail=self.end_detail)
         finally:
             for t in tasks:
                 t.cancel()
@@ -139,13 +145,15 @@ class MissionRunner:
 
     async def _fly(self) -> None:
         v, f = self.vehicle, self.cfg.flight
-        await v.wait_ready(f.ready_timeout_s)
-        await v.upload_geofence(self.fence.polygon())
-        tel = v.telemetry()
-        if not tel.in_air:
-            await self._command(v.arm)
-            self.log("takeoff", altitude_m=f.altitude_m)
-            await self._command(v.takeoff, f.altitude_m)
+        try:
+            await v.wait_ready(f.ready_timeout_s)
+            await v.upload_geofence(self.fence.polygon())
+            if not v.telemetry().in_air:
+                await v.arm()
+                self.log("takeoff", altitude_m=f.altitude_m)
+                await v.takeoff(f.altitude_m)
+        except VehicleError as exc:
+            raise MissionAbort("preflight_failed", str(exc)) from None
         self.watch.armed_checks = True
         await self._fly_to(self.state.position)
         if not self.counts:  # the start cell is observed at t=0
@@ -264,8 +272,11 @@ class MissionRunner:
 
     async def _react(self, reason: str, detail: str) -> None:
         """Low battery: straight home. Everything else: hold first (stop where we are), then home."""
-        self.end_reason = reason
+        self.end_reason, self.end_detail = reason, detail
         self.log("safety_reaction", reason=reason, detail=detail, step=self.state.steps_taken)
+        tel = self.vehicle.telemetry()
+        if not tel.in_air and not tel.armed:
+            return  # still on the ground: nothing to bring back
         if reason != "low_battery":
             await self._try("hold", self.vehicle.hold)
             await self.clock.sleep(self.cfg.safety.hold_before_rtl_s)

@@ -42,6 +42,10 @@ def gt_metrics(r: MissionRunner) -> tuple[dict, EpisodeState | None]:
     initial = _load_map(r.out, 0)
     figures: dict = {"found_pct": None, "found_pct_bot5": None, "found_pct_bot2": None}
     state = None
+    if not traj:  # ended before the first measurement (no vehicle, refused take-off ...)
+        figures.update({"episodes": 1, "steps_to_first_mean": None, "explored_pct": 0.0,
+                        "rmse_first": None, "rmse_mid": None, "rmse_last": None})  # fmt: skip
+        return figures, None
     if r.p.gt_targets is not None:
         state = EpisodeState(targets=r.p.gt_targets, start=traj[0], budget=r.cfg.budget,
                              connectivity=r.state.connectivity)  # fmt: skip
@@ -89,6 +93,7 @@ def mission_summary(r: MissionRunner) -> dict:
         "wall_s": round(r.wall_s, 3),
         "steps": r.state.steps_taken,
         "end_reason": r.end_reason,
+        "end_detail": r.end_detail,
         "sessions": r.session,
         "flight_time_s": round(r.flight.flight_time_s, 2),
         "distance_m": round(r.flight.distance_m, 1),

@@ -82,7 +82,11 @@ class TelemetryWatch:
     def sample(self) -> None:
         now = self.clock.now()  # read first: live telemetry is then never older than 0 s, even if
         tel = self.vehicle.telemetry()  # this thread waited for the GIL in between (big speed-ups)
-        if not tel.connected or now - tel.stamp > self.cfg.link_timeout_s:
+        if not tel.connected:
+            self.trip("link_lost", "vehicle reports no connection")
+            return
+        # Staleness only counts in flight: before take-off some vehicles (MAVSDK) have no stamp yet.
+        if self.armed_checks and now - tel.stamp > self.cfg.link_timeout_s:
             self.trip("link_lost", f"no telemetry for {now - tel.stamp:.1f} s")
             return
         pos = tel.position

@@ -189,3 +189,14 @@ def test_planner_invalid_move_counts_as_stall(tmp_path):
     summary = run(runner)
     assert summary["end_reason"] == "planner_stall" and summary["steps"] == 3
     assert_landed_home(runner)
+
+
+def test_preflight_failure_ends_cleanly_on_the_ground(tmp_path):
+    cfg = mission_cfg(tmp_path)
+    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
+    runner.vehicle.set_battery(0.0)  # wait_ready refuses
+    summary = run(runner)
+    assert summary["end_reason"] == "preflight_failed" and "battery empty" in summary["end_detail"]
+    assert summary["steps"] == 0 and runner.vehicle.commands == []  # nothing was commanded
+    paths = write_outputs(runner, summary)
+    assert json.loads(paths["summary"].read_text())["end_reason"] == "preflight_failed"
