@@ -139,6 +139,8 @@ class MavsdkVehicle(Vehicle):
     # ----- lifecycle -----
     async def connect(self) -> None:
         cfg = self.config
+        if self._mavsdk is not None:
+            raise VehicleError(f"already connected to {cfg.url} (connect() / `async with` used twice)")
         _size_default_executor(cfg.executor_threads)
         if cfg.route_mavsdk_log:
             _route_mavsdk_log()

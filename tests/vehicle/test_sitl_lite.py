@@ -107,9 +107,10 @@ def test_rtl_climbs_returns_lands_and_disarms():
 def test_auto_disarm_after_arming_without_takeoff():
     m = VehicleModel(47.0, 8.0)
     m.handle_command(mav.MAV_CMD_COMPONENT_ARM_DISARM, ARM, 0.0)
-    m.step(m.params["COM_DISARM_PRFLT"] - 1)
+    m.step(100.0)  # simulated time does not count: a speed-up must not shorten the arm -> takeoff window
+    m.check_failsafes(m.params["COM_DISARM_PRFLT"] - 1)
     assert m.armed
-    m.step(2.0)
+    m.check_failsafes(m.params["COM_DISARM_PRFLT"] + 1)
     assert not m.armed
 
 

@@ -2,9 +2,9 @@
 
 No sockets and no clocks here: the MAVLink side (link.py) feeds commands and setpoints in,
 calls `step(dt)` with simulated seconds and `check_failsafes(wall_now)` with wall seconds.
-Why two time bases: kinematics, battery drain and auto-disarm delays are simulated time (so a
+Why two time bases: kinematics, battery drain and the landing auto-disarm delay are simulated time (so a
 speed-up shortens flights), but MAVLink timing - heartbeats, offboard setpoint freshness,
-link-loss timeouts - is what a real PX4 measures on the wire, and MAVSDK sends those in real time.
+link-loss timeouts, the preflight auto-disarm - is what a real PX4 measures on the wire, and MAVSDK sends those in real time.
 
 Positions are local NED metres from the power-up origin (the EKF origin on PX4); the ground is
 flat at down = 0. Commands return MAV_RESULT codes exactly as PX4 would ack them.
@@ -100,7 +100,7 @@ class VehicleModel:
         self._offboard_vel: np.ndarray | None = None
         self._rtl_phase = ""
         self._rtl_down = 0.0
-        self._armed_t = 0.0
+        self._armed_wall = 0.0
         self._landed_t = 0.0
         self._took_off = False
         self._battery_warned: set[str] = set()
@@ -159,7 +159,7 @@ class VehicleModel:
             self.say(f"Command {command} refused (fault injection)", mav.MAV_SEVERITY_WARNING)
             return DENIED
         if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._arm_disarm(p)
+            return self._arm_disarm(p, wall_now)
         if command == mav.MAV_CMD_NAV_TAKEOFF:
             return self._takeoff(p[6])
         if command == mav.MAV_CMD_NAV_LAND:
@@ -175,7 +175,7 @@ class VehicleModel:
             return ACCEPTED
         return UNSUPPORTED
 
-    def _arm_disarm(self, p: list[float]) -> int:
+    def _arm_disarm(self, p: list[float], wall_now: float) -> int:
         if p[0] >= 0.5:
             if self.armed:
                 return ACCEPTED
@@ -183,7 +183,7 @@ class VehicleModel:
                 self.say("Preflight Fail: GPS fix too low", mav.MAV_SEVERITY_CRITICAL)
                 return DENIED
             self.armed = True
-            self._armed_t = self.t
+            self._armed_wall = wall_now
             self._took_off = False
             self.home_ned = self.pos.copy()  # PX4 resets home on every arm
             self.say("Armed by external command")
@@ -268,6 +268,14 @@ class VehicleModel:
 
     # ----- failsafes (wall time) -----
     def check_failsafes(self, wall_now: float) -> None:
+        # Preflight auto-disarm counts wall time: it races the companion's arm -> takeoff latency,
+        # which a speed-up must not shrink.
+        if (
+            self.armed
+            and not self._took_off
+            and wall_now - self._armed_wall > self.params["COM_DISARM_PRFLT"]
+        ):
+            self._disarm("Disarmed by auto preflight disarming")
         if self.mode == "OFFBOARD" and wall_now - self.last_setpoint_wall > self.params["COM_OF_LOSS_T"]:
             act = int(self.params["COM_OBL_RC_ACT"])
             target = {3: "RETURN_TO_LAUNCH", 4: "LAND"}.get(act, "HOLD")
@@ -389,8 +397,6 @@ class VehicleModel:
             return
         if self._took_off and self.t - self._landed_t > self.params["COM_DISARM_LAND"]:
             self._disarm("Disarmed by landing")
-        elif not self._took_off and self.t - self._armed_t > self.params["COM_DISARM_PRFLT"]:
-            self._disarm("Disarmed by auto preflight disarming")
 
     def _drain_battery(self, h: float) -> None:
         self.battery_pct = max(0.0, self.battery_pct - self.faults.battery_drain_pct_per_s * h)
