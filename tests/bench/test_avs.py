@@ -1,11 +1,11 @@
 import json
 import shutil
 
-import numpy as np
 import pytest
 
 from onboard.bench.avs import avs_bench_episodes, avs_gt_episodes, find_data_dir, load_gt_map, load_starts
 from onboard.cli import main
+from onboard.core.grid import nearest_cell
 
 
 @pytest.fixture(scope="module")
@@ -17,44 +17,8 @@ def test_starts_follow_reference_order(data_dir):
     raw = json.loads((data_dir / "envs_val_starts.json").read_text())
     starts = load_starts(data_dir)
     assert len(starts) == 776
-    r, c = raw["MSK_0776.png"]
-    assert starts[0] == (
-        int(
-            np.argmin(
-                abs(
-                    np.array(
-                        [
-                            11,
-                            32,
-                            53,
-                            75,
-                            96,
-                            117,
-                            138,
-                            160,
-                            181,
-                            202,
-                            224,
-                            245,
-                            266,
-                            287,
-                            309,
-                            330,
-                            351,
-                            373,
-                            394,
-                            415,
-                            436,
-                            458,
-                            479,
-                            500,
-                        ]
-                    )
-                    - r
-                )
-            )
-        ),
-        starts[0][1],
+    assert starts[0] == nearest_cell(*raw["MSK_0776.png"]) and starts[775] == nearest_cell(
+        *raw["MSK_0001.png"]
     )
     eps = avs_bench_episodes(data_dir, "val_in")
     assert len(eps) == 4000 and eps[776].start == starts[0] and eps[1].start == starts[1]
