@@ -1,0 +1,367 @@
+"""`searchtta profile`: measure what this machine sustains and check it against a device profile.
+
+    searchtta profile --bundle onboard/assets/compact --profile x86-cpu-2 --json prof.json
+    searchtta profile --arch vit-l-14-336 --profile x86-cpu-2 --json prof.json
+
+Measured here, on this machine, in one run (details in docs/profiles.md): the first score map
+(trunk + head + map), one TTA update (reset + one SPPP/Adam step + map regeneration) per scope,
+the reference procedure (whole-encoder forward + backward + Adam + forward), k-means regions,
+an Information Surfing planner step and the peak memory. Every figure is checked against the
+profile's `budgets`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from onboard.errors import UserError
+
+ARCHS = {"vit-l-14-336": "CLIP ViT-L/14 @ 336, 512-d projection (the Search-TTA satellite encoder)"}
+SCOPES = ("head", "last-k", "full")
+BUDGET_SOURCES = {  # budget key -> (JSON key of the measured figure, kind of limit)
+    "first_map_s": ("first_map_s", "max"),
+    "tta_update_s": ("tta_update_s", "max"),
+    "kmeans_s": ("kmeans_s", "max"),
+    "planner_step_s": ("planner_step_s", "max"),
+    "peak_rss_mb": ("peak_rss_mb", "max"),
+    "min_speedup_vs_reference": ("speedup_vs_reference", "min"),
+}
+HELP = (
+    __doc__
+    + """
+--arch builds the real architecture with random weights (timings of dense layers do not depend
+on the weight values), so it works without a checkpoint; its trunk runs in torch fp32 unless
+--arch-trunk onnx exports it to a temporary bundle first (slow for ViT-L: minutes). With
+--bundle the trunk runs in onnxruntime with the profile's execution provider and precision, every
+trunk precision of the bundle is timed, and its patch embeddings are compared with fp32 (cosine).
+The full-encoder timings (scope full, reference) need the whole encoder in torch: for a bundle they
+use its architecture with random weights. Slow procedures (over --slow-s seconds) run once.
+"""
+)
+
+
+def _architecture(args):
+    from onboard.vision.vit import ClipVisionConfig, ClipVisionTransformer, init_weights
+
+    if args.arch_config:
+        try:
+            cfg = ClipVisionConfig.from_dict(json.loads(Path(args.arch_config).read_text()))
+        except (OSError, ValueError) as exc:
+            raise UserError(f"--arch-config {args.arch_config}: cannot read JSON ({exc})") from None
+    else:
+        cfg = ClipVisionConfig.vit_l14_336()
+    split = cfg.num_hidden_layers - 1 if args.split_block is None else args.split_block
+    return init_weights(ClipVisionTransformer(cfg, split_block=split), seed=0)
+
+
+def _tiles(count: int):
+    from onboard.bench.synthavs.episode import generate_episode
+
+    episodes = [generate_episode("out", i, seed=0) for i in range(max(1, count))]
+    return [e.tile for e in episodes], episodes[0].query
+
+
+def _budget_checks(result: dict, budgets: dict[str, float], scope: str) -> dict:
+    checks = {}
+    for key, limit in budgets.items():
+        field, kind = BUDGET_SOURCES[key]
+        value = result.get(field)
+        if isinstance(value, dict):
+            value = value.get(scope)
+        passed = None if value is None else (value <= limit if kind == "max" else value >= limit)
+        checks[key] = {"limit": limit, "kind": kind, "measured": value, "pass": passed}
+    return checks
+
+
+def _trunk_precisions(bundle, providers, threads, tiles, repeats, say) -> dict:
+    """Each trunk precision of the bundle: median run time and patch cosine vs the fp32 trunk."""
+    from onboard.vision.bundle import HEAD_INPUT, HEAD_OUTPUT, TRUNK_INPUT, TRUNK_OUTPUT
+    from onboard.vision.encoder import open_session
+    from onboard.vision.preprocess import preprocess_rgb
+    from onboard.vision.profiling import cosine_stats, time_median
+
+    pre = bundle.manifest.preprocessing
+    pixels = [preprocess_rgb(t, pre.image_size, tuple(pre.mean), tuple(pre.std)) for t in tiles]
+    gpu = providers[0] != "CPUExecutionProvider"
+    wanted = [p for p in ("fp32", "int8" if not gpu else "fp16") if bundle.find("trunk", p)]
+    head32 = open_session(bundle.path("head", "fp32"), providers, threads)
+    out, ref = {}, None
+    for precision in wanted:
+        say(f"timing the {precision} trunk")
+        trunk = open_session(bundle.path("trunk", precision), providers, threads)
+        patches = []
+        runs = []
+        for px in pixels:
+            timing = time_median(
+                lambda px=px, s=trunk: s.run([TRUNK_OUTPUT], {TRUNK_INPUT: px}), repeats, warmup=1
+            )
+            runs.extend(timing.runs_s)
+            tokens = trunk.run([TRUNK_OUTPUT], {TRUNK_INPUT: px})[0]
+            patches.append(head32.run([HEAD_OUTPUT], {HEAD_INPUT: tokens})[0][0])
+        entry = {
+            "median_s": float(np.median(runs)),
+            "runs": len(runs),
+            "file": bundle.path("trunk", precision).name,
+        }
+        if ref is None:
+            ref = patches
+        else:
+            lo, mean = cosine_stats(np.concatenate(ref), np.concatenate(patches))
+            entry.update(patch_cosine_vs_fp32_min=lo, patch_cosine_vs_fp32_mean=mean)
+        out[precision] = entry
+    return out
+
+
+def _slow(fn, slow_s: float, repeats: int):
+    """Time fn once; if it was faster than slow_s, add repeats-1 more runs (median)."""
+    from onboard.vision.profiling import Timing, time_median
+
+    first = time_median(fn, 1)
+    if first.median_s > slow_s or repeats == 1:
+        return first
+    more = time_median(fn, repeats - 1)
+    runs = first.runs_s + more.runs_s
+    return Timing(float(np.median(runs)), runs)
+
+
+def run_profile(args, say=lambda _msg: None) -> dict:
+    from onboard.config import load_profile
+    from onboard.core.episode import EpisodeState
+    from onboard.core.regions import select_regions
+    from onboard.planners.info_surfing import InformationSurfingPlanner
+    from onboard.vision.preprocess import preprocess_rgb
+    from onboard.vision.profiling import (
+        ReferenceUpdate,
+        TorchTrunkEncoder,
+        peak_rss_mb,
+        random_walk_samples,
+        time_median,
+    )
+    from onboard.vision.tta import TTAEngine
+
+    profile = load_profile(args.profile)
+    scopes = [s.strip() for s in args.scopes.split(",") if s.strip()]
+    if not scopes or any(s not in SCOPES for s in scopes):
+        raise UserError(f"--scopes: choose from {', '.join(SCOPES)}, got {args.scopes!r}")
+    if args.repeats < 1 or args.tiles < 1:
+        raise UserError("--repeats and --tiles must be at least 1")
+    threads = args.threads or profile.threads
+    torch.set_num_threads(threads)
+    load_before = os.getloadavg()
+    tiles, query = _tiles(args.tiles)
+    result: dict = {"profile": profile.name, "machine": {
+        "cpus": os.cpu_count(), "threads": threads, "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(), "torch": torch.__version__,
+        "load_avg_before": [round(x, 2) for x in load_before]}}  # fmt: skip
+    tmp = None
+    full_model = None
+    providers = (profile.execution_provider,)
+    if args.bundle:
+        from onboard.vision.bundle import load_bundle
+        from onboard.vision.encoder import SatelliteEncoder
+
+        say("verifying the bundle")
+        bundle = load_bundle(args.bundle)
+        precision = args.precision or profile.precision
+        if bundle.find("trunk", precision) is None:
+            raise UserError(
+                f"bundle {bundle.root} has no {precision} trunk (profile {profile.name}); use --precision"
+            )
+        encoder = SatelliteEncoder(bundle, precision, providers, intra_op_threads=threads)
+        result["source"] = {"bundle": str(bundle.root), "name": bundle.manifest.name,
+                            "trunk": f"onnxruntime {providers[0]} {precision}"}  # fmt: skip
+        cfg = bundle.manifest.vision_config
+    else:
+        model = _architecture(args)
+        cfg = model.config
+        result["source"] = {"arch": args.arch_config or args.arch, "weights": "random (seed 0)"}
+        if args.arch_trunk == "onnx":
+            from export.satellite import export_bundle
+            from onboard.vision.bundle import load_bundle
+            from onboard.vision.encoder import SatelliteEncoder
+
+            say("exporting the random-weight model to a temporary ONNX bundle")
+            tmp = tempfile.TemporaryDirectory(prefix="searchtta-profile-")
+            int8 = (args.precision or profile.precision) == "int8"
+            res = export_bundle(model, Path(tmp.name) / "b", int8=int8, fp16=False, parity_image_count=1)
+            precision = "int8" if int8 and "int8" not in res.dropped else "fp32"
+            encoder = SatelliteEncoder(
+                load_bundle(res.bundle_dir), precision, providers, intra_op_threads=threads
+            )
+            result["source"]["trunk"] = f"onnxruntime {providers[0]} {precision} (temporary export)"
+        else:
+            encoder = TorchTrunkEncoder(model)
+            result["source"]["trunk"] = (
+                "torch fp32 (no ONNX export; the profile's provider/precision not used)"
+            )
+        full_model = model
+    if query.shape != (cfg.projection_dim,):  # SynthAVS queries are 512-d; other widths: seeded random
+        query = np.random.default_rng(0).normal(size=cfg.projection_dim).astype(np.float32)
+    result["architecture"] = {"layers": cfg.num_hidden_layers, "width": cfg.hidden_size,
+                              "tokens": cfg.num_tokens, "split_block": encoder.split_block}  # fmt: skip
+
+    say("first score map (trunk + head + map)")
+    first = time_median(lambda: (encoder.encode(tiles[0]), encoder.score_map(query)), 1)
+    warm = _slow(
+        lambda: (encoder.encode(tiles[0]), encoder.score_map(query)), args.slow_s, min(args.repeats, 3)
+    )
+    result["first_map_cold_s"] = first.median_s
+    result["first_map_s"] = warm.median_s
+    result["first_map_runs_s"] = list(warm.runs_s)
+
+    say("k-means regions")
+    patches = encoder.patch_embeddings()
+    km = time_median(lambda: select_regions(patches, seed=0), args.repeats)
+    regions = select_regions(patches, seed=0)
+    result.update(kmeans_s=km.median_s, kmeans_runs_s=list(km.runs_s), regions_k=regions.k)
+
+    samples = random_walk_samples(cfg.grid, args.steps, args.positives, seed=0)
+    result["samples"] = {"count": len(samples), "unique_cells": len({c for c, _ in samples}),
+                         "positives": args.positives, "kind": "random walk, 4-connected, no reversals"}  # fmt: skip
+    step = args.steps
+    result["tta_update_s"], result["tta_update_runs_s"] = {}, {}
+    pixels = preprocess_rgb(tiles[0], cfg.image_size)
+    for scope in [s for s in scopes if s != "full"]:
+        say(f"TTA update, scope {scope}")
+        engine = TTAEngine(encoder, query, scope=scope, last_k=args.last_k, regions=regions)
+        t = time_median(lambda engine=engine: engine.update(samples, step), args.repeats, warmup=1)
+        result["tta_update_s"][scope], result["tta_update_runs_s"][scope] = t.median_s, list(t.runs_s)
+        del engine
+
+    say("planner step (Information Surfing)")
+    state = EpisodeState(targets=np.zeros((0, 2)), start=(cfg.grid // 2,) * 2, budget=10**6, n=cfg.grid)
+    planner = InformationSurfingPlanner()
+    planner.reset(state, encoder.score_map(query).planner, seed=0)
+    ps = time_median(lambda: state.step(planner.next_cell(state)), max(50, args.repeats))
+    result.update(planner_step_s=ps.median_s, planner_steps_timed=len(ps.runs_s))
+    gc.collect()
+    result["peak_rss_mb"] = peak_rss_mb()  # the runtime path, before the whole-encoder procedures
+
+    if full_model is None:
+        from onboard.vision.vit import ClipVisionTransformer, init_weights
+
+        full_model = init_weights(ClipVisionTransformer(cfg, split_block=encoder.split_block), seed=0)
+        result["source"]["full_encoder"] = "same architecture, random weights (timing only)"
+    if "full" in scopes:
+        say("TTA update, scope full (whole encoder)")
+        engine = TTAEngine(
+            encoder, query, scope="full", full_model=full_model, pixels=pixels, regions=regions
+        )
+        t = _slow(lambda: engine.update(samples, step), args.slow_s, args.repeats)
+        result["tta_update_s"]["full"], result["tta_update_runs_s"]["full"] = t.median_s, list(t.runs_s)
+        del engine
+        gc.collect()
+    say("reference procedure (whole encoder forward + backward + Adam + forward)")
+    ref = ReferenceUpdate(full_model, pixels, query, regions, encoder.logit_scale)
+    t = _slow(lambda: ref.update(samples, step), args.slow_s, args.repeats)
+    ref.release()
+    result["reference_update_s"], result["reference_update_runs_s"] = t.median_s, list(t.runs_s)
+    head = result["tta_update_s"].get(profile.tta.scope) or next(iter(result["tta_update_s"].values()), None)
+    result["speedup_vs_reference"] = t.median_s / head if head else None
+    result["peak_rss_mb_total"] = peak_rss_mb()
+
+    if args.bundle:
+        result["trunk_precisions"] = _trunk_precisions(bundle, providers, threads, tiles, args.repeats, say)
+        tp = result["trunk_precisions"]
+        if "int8" in tp and "fp32" in tp:
+            result["int8_trunk_speedup_vs_fp32"] = tp["fp32"]["median_s"] / tp["int8"]["median_s"]
+            result["int8_patch_cosine_min"] = tp["int8"]["patch_cosine_vs_fp32_min"]
+    if tmp is not None:
+        tmp.cleanup()
+    result["machine"]["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
+    result["budgets"] = _budget_checks(result, profile.budgets, profile.tta.scope)
+    verdicts = [c["pass"] for c in result["budgets"].values()]
+    result["all_pass"] = bool(verdicts) and all(v is True for v in verdicts)
+    return result
+
+
+def _render(result: dict, console, scope: str) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"searchtta profile: {result['profile']} ({result['source'].get('trunk')})")
+    for col in ("measurement", "measured", "budget", "result"):
+        table.add_column(col)
+    budgets = result["budgets"]
+
+    def row(label, value, key=None, unit="s"):
+        b = budgets.get(key) if key else None
+        text = "-" if value is None else (f"{value:.3f} {unit}" if unit else f"{value:.1f}x")
+        limit = "-" if b is None else (f"{'<=' if b['kind'] == 'max' else '>='} {b['limit']:g}")
+        verdict = "-" if b is None else ("[green]pass[/green]" if b["pass"] else "[red]FAIL[/red]")
+        table.add_row(label, text, limit, verdict)
+
+    row("first score map (trunk + head)", result["first_map_s"], "first_map_s")
+    for name, value in result["tta_update_s"].items():
+        key = "tta_update_s" if name == scope else None
+        row(f"TTA update, scope {name}", value, key)
+    row("reference update (whole encoder)", result["reference_update_s"])
+    row("speed-up vs reference", result["speedup_vs_reference"], "min_speedup_vs_reference", unit="")
+    row("k-means regions", result["kmeans_s"], "kmeans_s")
+    row("planner step (IS)", result["planner_step_s"], "planner_step_s")
+    row("peak RSS, runtime path", result["peak_rss_mb"], "peak_rss_mb", unit="MiB")
+    row("peak RSS, incl. reference", result["peak_rss_mb_total"], unit="MiB")
+    for precision, entry in result.get("trunk_precisions", {}).items():
+        cos = entry.get("patch_cosine_vs_fp32_min")
+        extra = f" (cos min {cos:.4f})" if cos is not None else ""
+        table.add_row(f"trunk {precision}{extra}", f"{entry['median_s']:.4f} s", "-", "-")
+    console.print(table)
+    m = result["machine"]
+    console.print(
+        f"load average before {m['load_avg_before']} after {m['load_avg_after']} on {m['cpus']} CPUs"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    if bool(args.bundle) == bool(args.arch or args.arch_config):
+        raise UserError("give exactly one of --bundle DIR, --arch NAME or --arch-config FILE")
+    console = Console()
+    with console.status("profiling") as status:
+        result = run_profile(args, say=lambda msg: status.update(msg))
+    from onboard.config import load_profile
+
+    _render(result, console, load_profile(args.profile).tta.scope)
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    verdict = "all budgets pass" if result["all_pass"] else "some budgets FAIL (or none set)"
+    console.print(verdict)
+    return 0 if result["all_pass"] or not args.strict else 1
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "profile",
+        help="measure score-map, TTA, k-means and planner timings here and check a device profile's budgets",
+        description=HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--bundle", metavar="DIR", help="a model bundle (manifest.yaml + ONNX/safetensors)")
+    src.add_argument("--arch", choices=sorted(ARCHS), help="; ".join(f"{k}: {v}" for k, v in ARCHS.items()))
+    src.add_argument("--arch-config", metavar="FILE", help="an HF CLIPVisionConfig JSON (random weights)")
+    p.add_argument("--profile", default="cpu-default", help="device profile name or YAML path (cpu-default)")
+    p.add_argument("--json", metavar="PATH", help="write every figure and budget verdict as JSON")
+    p.add_argument("--precision", choices=("fp32", "fp16", "int8"), help="override the profile's precision")
+    p.add_argument("--threads", type=int, help="override the profile's thread count")
+    p.add_argument("--arch-trunk", choices=("torch", "onnx"), default="torch",
+                   help="--arch: run the trunk in torch (default) or export it to a temporary ONNX bundle")  # fmt: skip
+    p.add_argument("--split-block", type=int, help="--arch: first head block (default: the last block)")
+    p.add_argument("--scopes", default="head,last-k,full", help="TTA scopes to time (head,last-k,full)")
+    p.add_argument("--last-k", type=int, default=1, help="blocks adapted by scope last-k (1)")
+    p.add_argument("--steps", type=int, default=150, help="trajectory length of the TTA sample set (150)")
+    p.add_argument("--positives", type=int, default=4, help="positive samples in the trajectory (4)")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs of each fast measurement (median, 5)")
+    p.add_argument("--slow-s", type=float, default=5.0, help="a procedure slower than this runs once (5 s)")
+    p.add_argument("--tiles", type=int, default=3, help="SynthAVS tiles for the precision comparison (3)")
+    p.add_argument("--strict", action="store_true", help="exit 1 when a budget fails")
+    p.set_defaults(func=run)
