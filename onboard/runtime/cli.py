@@ -22,7 +22,7 @@ BUILTIN_DEMO = {
     "budget": 256,
     "output_dir": "runs/demo",
 }
-OUTPUT_FILES = ("events.jsonl", "checkpoint.json", "summary.json", "map_start.png", "map_end.png",
+OUTPUT_FILES = ("events.jsonl", "checkpoint.json", "track.csv", "summary.json", "map_start.png", "map_end.png",
                 "mission.gif", "mission.geojson")  # fmt: skip
 
 EPILOG = """\

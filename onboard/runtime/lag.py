@@ -4,6 +4,11 @@ A task sleeps a fixed short interval and measures how late it wakes up. Any stre
 the loop ran something without yielding (a slow callback, GIL contention with the TTA worker)
 shows up as overshoot. It always uses real time, whatever Clock the mission runs on, because a
 blocked loop is a real-time problem (telemetry and commands stall).
+
+For the worst samples it also records the CPU time the loop thread and the whole process used
+in that stretch, which tells the causes apart: loop CPU ~ lag means our own code blocked;
+process CPU ~ lag with little loop CPU means another of our threads held the GIL; both far below
+the lag means the OS ran other processes (a shared or overloaded machine).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import time
 from onboard.clock import RealClock
 
 INTERVAL_S = 0.005
+WORST_KEPT = 5
 
 
 class LoopLagMonitor:
@@ -23,19 +29,20 @@ class LoopLagMonitor:
         self.over_50ms = 0
         self._sum = 0.0
         self._clock = RealClock()
-        self.worst: list[tuple[float, float]] = []  # (lag_s, time.time() at wake-up), the 5 largest
+        self.worst: list[tuple[float, float, float, float]] = []  # lag, wall, loop cpu, process cpu
 
     async def run(self) -> None:
         while True:
-            t0 = time.perf_counter()
+            t0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
             await self._clock.sleep(self.interval_s)
             lag = max(0.0, time.perf_counter() - t0 - self.interval_s)
             self.samples += 1
             self._sum += lag
             self.max_lag_s = max(self.max_lag_s, lag)
             self.over_50ms += lag > 0.05
-            if len(self.worst) < 5 or lag > self.worst[-1][0]:
-                self.worst = sorted([*self.worst, (lag, time.time())], reverse=True)[:5]
+            if len(self.worst) < WORST_KEPT or lag > self.worst[-1][0]:
+                sample = (lag, time.time(), time.thread_time() - c0, time.process_time() - p0)
+                self.worst = sorted([*self.worst, sample], reverse=True)[:WORST_KEPT]
 
     @property
     def mean_lag_s(self) -> float:
@@ -47,5 +54,13 @@ class LoopLagMonitor:
             "loop_lag_mean_ms": round(1000.0 * self.mean_lag_s, 3),
             "loop_lag_samples": self.samples,
             "loop_lag_over_50ms": self.over_50ms,
-            "loop_lag_worst": [{"ms": round(1000.0 * lag, 3), "wall": round(t, 4)} for lag, t in self.worst],
+            "loop_lag_worst": [
+                {
+                    "ms": round(1000 * lag, 3),
+                    "wall": round(t, 4),
+                    "loop_cpu_ms": round(1000 * c, 3),
+                    "process_cpu_ms": round(1000 * p, 3),
+                }
+                for lag, t, c, p in self.worst
+            ],  # fmt: skip
         }

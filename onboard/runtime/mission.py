@@ -28,14 +28,28 @@ from onboard.perception.detections import Detection, DetectionSource
 from onboard.perception.fusion import Fusion
 from onboard.planners.base import Planner
 from onboard.runtime.lag import LoopLagMonitor
-from onboard.runtime.recorder import CHECKPOINT_VERSION, EventLog, write_json_atomic
+from onboard.runtime.recorder import CHECKPOINT_VERSION, EventLog, fsync_file, write_json_atomic
 from onboard.runtime.safety import FlightStats, Geofence, GeofenceViolation, TelemetryWatch
 from onboard.runtime.tta_scheduler import MapUpdate, TTAScheduler
 from onboard.vehicle.base import GeoPoint, Vehicle, VehicleError, VehicleLinkLost
 
+TRACK_FILE = "track.csv"  # t (clock s), lat, lon, rel_alt_m; one line per ~2 s of flight
 POLL_S = 0.25  # clock seconds between arrival checks
 RTL_RETRY_S = 1.0
 RTL_RETRY_FOR_S = 60.0  # keep re-sending RTL this long while the link is down (PX4 failsafe acts too)
+
+
+def read_track(path: Path) -> list[tuple[float, float, float, float]]:
+    """The recorded track; a line torn by a kill is skipped."""
+    out = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                t, lat, lon, alt = (float(x) for x in line.split(","))
+            except ValueError:
+                continue
+            out.append((t, lat, lon, alt))
+    return out
 
 
 class MissionAbort(Exception):
@@ -77,6 +91,8 @@ class MissionRunner:
         self.watch = TelemetryWatch(
             self.vehicle, self.clock, self.cfg.safety, self.fence, self.flight, self.log
         )
+        self._track_fh = (self.out / TRACK_FILE).open("a", encoding="utf-8")
+        self.watch.track_sink = self._write_track_point
         self.fusion = Fusion(
             self.grid, self.cfg.detections.min_confidence, self.cfg.detections.dedupe_radius_m
         )
@@ -90,6 +106,7 @@ class MissionRunner:
         self.map_versions: list[int] = [0]  # steps at which a map was applied (0: the initial map)
         self.current_map = np.asarray(parts.initial_map, dtype=np.float64)
         self._planner_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        self._disk_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fsync")  # durability off-loop
         self.state = EpisodeState(targets=[], start=parts.start_cell, budget=self.cfg.budget,
                                   connectivity=parts.planner.connectivity)  # fmt: skip
         parts.planner.reset(self.state, self.current_map, seed=self.cfg.seed)
@@ -138,9 +155,11 @@ class MissionRunner:
             self._planner_pool.shutdown(wait=False, cancel_futures=True)
             self.wall_s = self.wall_prev_s + time.perf_counter() - t_wall0
             self._checkpoint(finished=self.end_reason is not None)
+            self._disk_pool.shutdown(wait=True)  # the final checkpoint is on disk before we return
             self.log("mission_end", reason=self.end_reason, steps=self.state.steps_taken,
                      wall_s=round(self.wall_s, 3), **self.lag.report())  # fmt: skip
             self.log.close()
+            self._track_fh.close()
         return self.summary()
 
     async def _fly(self) -> None:
@@ -313,6 +332,11 @@ class MissionRunner:
         self.log("landing_timeout", detail="not landed in time after RTL")
 
     # recording ------------------------------------------------------------------------------
+    def _write_track_point(self, p: tuple[float, float, float, float]) -> None:
+        # The track lives in its own append-only file: in the checkpoint it would be rewritten each step.
+        self._track_fh.write(f"{p[0]:.3f},{p[1]:.8f},{p[2]:.8f},{p[3]:.2f}\n")
+        self._track_fh.flush()
+
     def _save_map(self, step: int, m: np.ndarray) -> None:
         p = self.out / "maps" / f"map_{step:04d}.npy"
         tmp = p.with_name(f".{p.name}.tmp.npy")
@@ -321,7 +345,8 @@ class MissionRunner:
 
     def _checkpoint(self, finished: bool) -> None:
         s = self.scheduler.stats if self.scheduler else None
-        write_json_atomic(self.out / "checkpoint.json", {
+        path = self.out / "checkpoint.json"
+        write_json_atomic(path, {
             "version": CHECKPOINT_VERSION,
             "mission": self.cfg.name,
             "finished": finished,
@@ -334,13 +359,15 @@ class MissionRunner:
             "map_versions": self.map_versions,
             "tta": None if s is None else {**s.report(), "latencies_s": s.latencies_s,
                                            "last_submit_step": self.scheduler.last_submit_step},
-            "flight": {"flight_time_s": self.flight.flight_time_s, "distance_m": self.flight.distance_m,
-                       "track": self.flight.track},
+            "flight": {"flight_time_s": self.flight.flight_time_s, "distance_m": self.flight.distance_m},
             "fusion": vars(self.fusion.stats),
             "source_garbage": self.p.source.stats.garbage,
             "wall_s": getattr(self, "wall_s", self.wall_prev_s),
             "loop_lag_max_ms": max(self.lag_prev_max_ms, 1000.0 * self.lag.max_lag_s),
-        })  # fmt: skip
+        }, fsync=False)  # fmt: skip
+        self._disk_pool.submit(
+            fsync_file, path
+        )  # a kill is already safe (page cache); this is for power loss
 
     def _restore(self, ck: dict) -> int:
         """Rebuild state from a checkpoint; returns the step of the last TTA submission."""
@@ -360,7 +387,7 @@ class MissionRunner:
             self.p.planner.update_map(self.current_map, self.state)  # re-applies the visit decay
         fl = ck["flight"]
         self.flight.flight_time_s, self.flight.distance_m = fl["flight_time_s"], fl["distance_m"]
-        self.flight.track = [tuple(p) for p in fl["track"]]
+        self.flight.track = read_track(self.out / TRACK_FILE)
         self.session = int(ck["session"]) + 1
         self.wall_prev_s = float(ck["wall_s"])
         self.lag_prev_max_ms = float(ck["loop_lag_max_ms"])

@@ -54,14 +54,35 @@ class EventLog:
         self._fh.close()
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
+def write_json_atomic(path: Path, data: Any, fsync: bool = True) -> None:
+    """Replace `path` with `data` atomically (temp file + os.replace): readers and a killed process
+    only ever see the old or the new complete file. `fsync=False` leaves flushing to disk to the
+    caller (see `fsync_file`): a loaded disk can take 100+ ms to fsync, too long for the loop."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     with tmp.open("w", encoding="utf-8") as fh:
         json.dump(data, fh, default=_jsonable)
-        fh.flush()
-        os.fsync(fh.fileno())
+        if fsync:
+            fh.flush()
+            os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def fsync_file(path: Path) -> None:
+    """Flush a file and its directory entry to disk (run off the event loop)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        dfd = os.open(Path(path).parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass  # replaced again meanwhile, or a filesystem without directory fsync: the next one covers it
 
 
 def read_checkpoint(out_dir: Path) -> dict | None:

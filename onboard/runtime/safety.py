@@ -72,6 +72,7 @@ class TelemetryWatch:
         self.detail = ""
         self.armed_checks = False  # battery / fence checks only once the mission is flying
         self._last: tuple[float, float, float, float] | None = None
+        self.track_sink = None  # optional callable(point): append the track to a file as it grows
 
     def trip(self, reason: str, detail: str) -> None:
         if self.reason is None:
@@ -95,8 +96,10 @@ class TelemetryWatch:
             if self._last is not None and tel.in_air:
                 self.stats.flight_time_s += now - self._last[0]
                 self.stats.distance_m += self.fence.grid.distance_m(self._last[1:3], point[1:3])
-            if self._last is None or now - self.stats.track[-1][0] >= 2.0:
+            if not self.stats.track or now - self.stats.track[-1][0] >= 2.0:
                 self.stats.track.append(point)
+                if self.track_sink is not None:
+                    self.track_sink(point)
             self._last = point
         if tel.battery_pct is not None:
             b = self.stats.min_battery_pct
