@@ -200,3 +200,32 @@ def test_preflight_failure_ends_cleanly_on_the_ground(tmp_path):
     assert summary["steps"] == 0 and runner.vehicle.commands == []  # nothing was commanded
     paths = write_outputs(runner, summary)
     assert json.loads(paths["summary"].read_text())["end_reason"] == "preflight_failed"
+
+
+def test_external_detector_over_udp_garbage_is_counted_never_fatal(tmp_path):
+    import socket
+
+    from onboard.perception.udp_source import UdpDetectionSource
+
+    cfg = mission_cfg(tmp_path, detections={"source": "udp", "udp_port": 14600, "min_confidence": 0.6})
+    parts = make_parts(cfg)
+    parts.source = UdpDetectionSource(port=0, camera=cfg.detections.camera)
+    runner = MissionRunner(parts, cfg.output_dir)
+    lat, lon = runner.grid.cell_to_latlon((12, 13))
+    good = json.dumps({"t": 1.0, "conf": 0.9, "lat": lat, "lon": lon})
+    lines = [good, good, "{not json", json.dumps({"t": 1, "conf": 0.3, "lat": lat, "lon": lon}),
+             json.dumps({"t": 1, "conf": 0.9, "lat": BOUNDS.max_lat + 0.1, "lon": lon}), '{"t": 1, "conf": 0.9}']  # fmt: skip
+
+    def send():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto("\n".join(lines).encode(), ("127.0.0.1", parts.source.port))
+
+    async def detector():
+        await at_step(runner, 3, send)
+
+    summary = run(runner, detector())
+    assert summary["end_reason"] == "budget_end" and summary["steps"] == cfg.budget
+    assert summary["targets_detected"] == 1 and summary["detector_garbage_lines"] == 2
+    assert summary["fusion"]["duplicates"] == 1 and summary["fusion"]["low_confidence"] == 1
+    assert summary["fusion"]["outside_area"] == 1
+    assert sum(runner.counts) == 1
