@@ -102,7 +102,11 @@ def mission_summary(r: MissionRunner) -> dict:
         "targets_total": None if state is None else len(state.targets),
         "tta_updates_applied": tta.get("tta_updates_applied", 0),
         "tta_fallbacks": tta.get("tta_fallbacks", 0),
-        **{k: v for k, v in tta.items() if k not in ("tta_updates_applied", "tta_fallbacks")},
+        **{
+            k: v
+            for k, v in tta.items()
+            if k not in ("tta_updates_applied", "tta_fallbacks", "staleness_steps")
+        },
         "loop_lag_max_ms": round(max(r.lag_prev_max_ms, 1000.0 * r.lag.max_lag_s), 3),
         **{k: v for k, v in r.lag.report().items() if k != "loop_lag_max_ms"},
         "fusion": vars(r.fusion.stats),

@@ -63,6 +63,7 @@ class TTAStats:
     fallback_reasons: dict[str, int] = field(default_factory=dict)
     deferred: int = 0
     latencies_s: list[float] = field(default_factory=list)
+    staleness_steps: list[int] = field(default_factory=list)  # applied step - submitted step
 
     def restore(self, saved: dict) -> None:
         """Continue the counts of a previous session (from its checkpoint)."""
@@ -73,6 +74,7 @@ class TTAStats:
         self.deferred = int(saved["tta_deferred"])
         self.latencies_s = [float(x) for x in saved["latencies_s"]]
         self.completed = len(self.latencies_s)
+        self.staleness_steps = [int(x) for x in saved.get("staleness_steps", [])]
 
     def report(self) -> dict:
         lat = self.latencies_s
@@ -84,6 +86,11 @@ class TTAStats:
             "tta_deferred": self.deferred,
             "tta_latency_mean_s": float(np.mean(lat)) if lat else None,
             "tta_latency_max_s": float(np.max(lat)) if lat else None,
+            "tta_staleness_steps_mean": float(np.mean(self.staleness_steps))
+            if self.staleness_steps
+            else None,
+            "tta_staleness_steps_max": int(np.max(self.staleness_steps)) if self.staleness_steps else None,
+            "staleness_steps": list(self.staleness_steps),
         }
 
 
@@ -151,6 +158,7 @@ class TTAScheduler:
         job, m = self._ready
         self._ready = None
         self.stats.applied += 1
+        self.stats.staleness_steps.append(step - job.step)
         self.log("tta_applied", job=job.id, submitted_step=job.step, applied_step=step,
                  staleness_steps=step - job.step)  # fmt: skip
         return m
