@@ -140,6 +140,12 @@ class MissionRunner:
                         await self._fly()
                     except MissionAbort as abort:
                         await self._react(abort.reason, abort.detail)
+                    except Exception as exc:  # a bug or an unexpected failure in flight: bring it back
+                        import traceback
+
+                        self.log("runtime_error", error=f"{type(exc).__name__}: {exc}",
+                                 traceback=traceback.format_exc()[-2000:])  # fmt: skip
+                        await self._react("runtime_error", f"{type(exc).__name__}: {exc}")
             except (VehicleError, OSError) as exc:  # connect / disconnect / detector socket failed
                 self.end_reason = self.end_reason or "vehicle_error"
                 self.end_detail = f"{type(exc).__name__}: {exc}"

@@ -229,3 +229,19 @@ def test_external_detector_over_udp_garbage_is_counted_never_fatal(tmp_path):
     assert summary["fusion"]["duplicates"] == 1 and summary["fusion"]["low_confidence"] == 1
     assert summary["fusion"]["outside_area"] == 1
     assert sum(runner.counts) == 1
+
+
+def test_unexpected_error_in_flight_brings_the_vehicle_back(tmp_path):
+    cfg = mission_cfg(tmp_path)
+    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
+
+    async def broken_collect(telemetry):
+        if runner.state.steps_taken >= 4:
+            raise KeyError("detector state corrupted")
+        return []
+
+    runner.p.source.collect = broken_collect
+    summary = run(runner)
+    assert summary["end_reason"] == "runtime_error" and "KeyError" in summary["end_detail"]
+    assert any(e["event"] == "runtime_error" and "Traceback" in e["traceback"] for e in events(runner))
+    assert_landed_home(runner)
