@@ -127,6 +127,67 @@ def run_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+QUERY_SOUND_HELP = """\
+Export the CLAP (HTSAT-fused) audio encoder, used for sound queries, to a query bundle:
+audio_encoder.onnx (log-mel fusion input (1, 4, 1001, 64) -> embedding), parity.json and
+manifest.yaml (sha256 of every file). The runtime computes the log-mel features in numpy
+(mono, 48 kHz, 10 s repeat-pad), so transformers is needed only here.
+
+SOURCE format:
+  HF directory   a Hugging Face ClapModel directory (config.json + model.safetensors, or
+                 pytorch_model.bin read safely by transformers), with audio_config.enable_fusion
+                 true (e.g. an HTSAT-fused CLAP checkpoint). Read locally, never downloaded.
+
+Parity: numpy features + ONNX against transformers' ClapFeatureExtractor + ClapModel on seeded
+waveforms (3.3 s, 10 s, 14.2 s); below cosine 0.9999 the export fails.
+"""
+
+
+def run_query_sound(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from export.clap import export_clap
+
+    console = Console()
+    with console.status("exporting") as status:
+        result = export_clap(
+            args.source,
+            args.out,
+            name=args.name,
+            overwrite=args.overwrite,
+            progress=lambda m: status.update(m),
+        )
+    for p in result.parity:
+        console.print(
+            f"{p['seconds']:>5.1f} s clip: cosine {p['cosine']:.7f}, max |diff| {p['max_abs_diff']:.2e}"
+        )
+    console.print(f"query bundle: {result.bundle_dir}")
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps({"bundle": str(result.bundle_dir), "parity": result.parity}, indent=2)
+        )
+    return 0
+
+
+def run_query_embed(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from onboard.vision.query_audio import SoundQueryEncoder
+    from onboard.vision.query_bundle import load_query_bundle
+
+    bundle = load_query_bundle(args.bundle)
+    if bundle.kind != "sound":
+        raise UserError(
+            f"query bundle {bundle.root} is a {bundle.kind} encoder; only sound (CLAP) query bundles can be "
+            "exported and embedded so far"
+        )
+    embedding = SoundQueryEncoder(bundle).embed_file(args.file, seed=args.seed)
+    out = Path(args.out)
+    np.save(out, embedding)
+    print(f"{out}: ({embedding.shape[0]},) L2-normalised {bundle.kind} query embedding from {args.file}")
+    return 0
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "export",
@@ -184,5 +245,31 @@ def register(subparsers) -> None:
     ver.add_argument("bundle", help="bundle directory")
     ver.add_argument("--json", default=None, metavar="PATH", help="write the manifest as JSON")
     ver.set_defaults(func=run_verify)
+
+    qs = sub.add_parser(
+        "query-sound",
+        help="export the CLAP (HTSAT-fused) audio encoder (HF ClapModel directory) to a query bundle",
+        description=QUERY_SOUND_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    qs.add_argument("source", help="HF ClapModel directory (see SOURCE format above)")
+    qs.add_argument("out", help="query bundle directory to create (must be empty unless --overwrite)")
+    qs.add_argument("--name", default=None, help="bundle name in the manifest (default: OUT's folder name)")
+    qs.add_argument("--overwrite", action="store_true", help="replace the contents of a non-empty OUT")
+    qs.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
+    qs.set_defaults(func=run_query_sound)
+
+    qe = sub.add_parser(
+        "query-embed",
+        help="turn a query file (a .wav sound) into a .npy embedding with an exported query bundle",
+        description="Embed one query with a query bundle: a mono/stereo PCM WAV at 48 kHz for a sound "
+        "bundle (stereo is averaged to mono; other rates are refused, resample first). The output is "
+        "a float32 .npy of the bundle's embedding_dim, L2-normalised, usable as a mission's query.embedding.",
+    )
+    qe.add_argument("bundle", help="query bundle directory (from `searchtta export query-sound`)")
+    qe.add_argument("file", help="the query file (.wav for sound)")
+    qe.add_argument("--out", required=True, metavar="NPY", help="where to write the embedding (.npy)")
+    qe.add_argument("--seed", type=int, default=0, help="seed of the crops of clips longer than 10 s (0)")
+    qe.set_defaults(func=run_query_embed)
 
     parser.set_defaults(func=lambda _args: parser.print_help() or 2)
