@@ -5,26 +5,29 @@ name: x86-cpu-2
 description: "x86-64 CPU, 2 cores, onnxruntime CPU EP with the int8 trunk; TTA head in torch fp32"
 execution_provider: CPUExecutionProvider
 precision: int8        # dynamic-quantised trunk/head ONNX (bundle variant *_int8.onnx)
-threads: 2             # onnxruntime intra-op threads and torch threads of the TTA worker
+# onnxruntime intra-op threads and torch threads of the TTA worker. One: the second core stays with the
+# mission loop, MAVLink and the detector. Measured on a shared 2-core VM (load ~4): with 2 threads the
+# OpenMP barriers waited on a descheduled core and the head-scope update took 6.6 s; with 1 thread 0.36 s.
+threads: 1
 tta:
   period_steps: 20     # reference trigger: every 20 steps, or after a step that found a target
   deadline_s: 2.0      # real seconds; a later update is dropped, the last map stays in use
   scope: head          # adapt the bundle head (last block + projection) on cached trunk tokens
-# Expected latencies (seconds) with the real ViT-L/14 @ 336 architecture. See latency_notes
-# for where each figure comes from; `searchtta profile --profile x86-cpu-2` re-measures them.
+# Expected latencies (seconds) with the real ViT-L/14 @ 336 architecture (random weights: dense-layer
+# timings do not depend on the values). See latency_notes for where each figure comes from.
 expected_latency_s:
-  first_map: 4.0
-  tta_update: 0.5
-  tta_update_reference: 40.0
-  kmeans: 0.3
-  planner_step: 0.001
+  first_map: 4.06
+  tta_update: 0.36
+  tta_update_reference: 27.2
+  kmeans: 0.18
+  planner_step: 0.0001
 latency_notes:
-  first_map: "estimated: ~350 GFLOP ViT-L/14@336 forward at ~90 GFLOP/s (int8 VNNI, 2 cores); re-measure with searchtta profile"
-  tta_update: "estimated: ~30 GFLOP (last block loss pass + backward + regeneration) + Adam on 13 M parameters"
-  tta_update_reference: "estimated: full ViT-L forward + backward + Adam (304 M parameters) + forward, ~1.4 TFLOP fp32"
-  kmeans: "estimated: OpenCV k-means k=1..8 + silhouettes on 576 x 512"
-  planner_step: "estimated: Information Surfing, 11x11 window on a 24x24 map"
-latency_source: "estimates until replaced by `searchtta profile --arch vit-l-14-336 --profile x86-cpu-2` output"
+  first_map: "measured: searchtta profile --arch vit-l-14-336 --profile x86-cpu-2, torch fp32 trunk (the int8 ONNX trunk is faster), 2-core x86-64 VM, load ~4.3"
+  tta_update: "measured: same run, head scope (last block + projection), 151-sample trajectory, median of 5"
+  tta_update_reference: "measured: same run, whole-encoder forward + backward + Adam + forward (304 M parameters), once"
+  kmeans: "measured: same run, select_regions on 576 x 512 (k = 1..8 + silhouettes), median of 5"
+  planner_step: "measured: same run, Information Surfing next_cell, median of 50"
+latency_source: "`searchtta profile --arch vit-l-14-336 --profile x86-cpu-2` on the project's shared 2-core VM (2026-12-13)"
 # Limits `searchtta profile` checks (pass/fail). *_s / *_mb are maxima; min_speedup_vs_reference
 # is the head-scope update's required speed-up over the reference procedure in the same run.
 budgets:

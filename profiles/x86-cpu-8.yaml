@@ -9,18 +9,18 @@ tta:
   deadline_s: 1.0
   scope: head
 expected_latency_s:
-  first_map: 1.2
-  tta_update: 0.17
-  tta_update_reference: 12.0
-  kmeans: 0.2
-  planner_step: 0.001
+  first_map: 0.65
+  tta_update: 0.06
+  tta_update_reference: 4.3
+  kmeans: 0.1
+  planner_step: 0.0001
 latency_notes:
-  first_map: "estimated, scaled from the x86-cpu-2 figures by 8/2 cores at ~80% parallel efficiency"
-  tta_update: "estimated, scaled from the x86-cpu-2 figures by 8/2 cores at ~75% parallel efficiency"
-  tta_update_reference: "estimated, scaled from the x86-cpu-2 figures by 8/2 cores at ~80% parallel efficiency"
-  kmeans: "estimated: OpenCV k-means is partly multi-threaded, silhouettes are numpy (BLAS)"
-  planner_step: "estimated: single-threaded numpy, same as 2 cores"
-latency_source: "estimates scaled from x86-cpu-2; re-measure with `searchtta profile --profile x86-cpu-8`"
+  first_map: "estimated, scaled from the x86-cpu-2 measured 1-thread figure (4.06 s, torch fp32 trunk) by 8 threads at ~80% efficiency"
+  tta_update: "estimated, scaled from the x86-cpu-2 measured 1-thread figure (0.36 s) by 8 threads at ~75% efficiency"
+  tta_update_reference: "estimated, scaled from the x86-cpu-2 measured 1-thread figure (27.2 s) by 8 threads at ~80% efficiency"
+  kmeans: "estimated: OpenCV k-means is partly multi-threaded, silhouettes are numpy (BLAS); x86-cpu-2 measured 0.18 s"
+  planner_step: "estimated: single-threaded numpy, same as x86-cpu-2 (measured 0.0001 s)"
+latency_source: "estimates scaled from the x86-cpu-2 measurements; re-measure with `searchtta profile --profile x86-cpu-8`"
 budgets:
   first_map_s: 10.0
   tta_update_s: 0.25
