@@ -100,6 +100,9 @@ class FaultyPlanner:
         return self.inner.next_cell(state)
 
 
+# speedup=inf: simulated time advances by every sleep of every task, so it runs ahead while a
+# worker thread (planner, TTA) computes. Fine for tests that only need order; tests that time
+# a fault against the mission use a finite speed-up.
 def make_parts(cfg: MissionConfig, speedup: float = math.inf, tta=None, planner=None, vehicle_params=None,
                period_steps: int = 5, deadline_s: float = 2.0) -> MissionParts:  # fmt: skip
     grid = GeoGrid(BOUNDS)

@@ -153,8 +153,9 @@ def test_no_command_outside_the_fence_or_above_the_altitude_limit(tmp_path):
 
 def test_link_loss_holds_then_returns_when_the_link_is_back(tmp_path):
     cfg = mission_cfg(tmp_path, safety={"link_timeout_s": 3.0, "hold_before_rtl_s": 2.0})
-    runner = MissionRunner(make_parts(cfg), cfg.output_dir)
-    summary = run(runner, at_step(runner, 6, lambda: runner.vehicle.fail_link(30.0)))
+    # A finite speed-up: on SimClock(inf) simulated time runs away while the planner thread works.
+    runner = MissionRunner(make_parts(cfg, speedup=100), cfg.output_dir)
+    summary = run(runner, at_step(runner, 6, lambda: runner.vehicle.fail_link(40.0)))
     assert summary["end_reason"] == "link_lost" and summary["steps"] < cfg.budget
     ev = events(runner)
     failed = [e["command"] for e in ev if e["event"] == "command_failed"]
@@ -168,7 +169,7 @@ def test_planner_stall_holds_then_returns(tmp_path):
     from onboard.planners import make_planner
 
     planner = FaultyPlanner(make_planner("is"), at=4, fault=lambda: time.sleep(1.0))
-    runner = MissionRunner(make_parts(cfg, planner=planner), cfg.output_dir)
+    runner = MissionRunner(make_parts(cfg, planner=planner, speedup=100), cfg.output_dir)
     summary = run(runner)
     assert summary["end_reason"] == "planner_stall" and summary["steps"] == 4
     cmds = [c for _, c in runner.vehicle.commands]
