@@ -169,22 +169,65 @@ def run_query_sound(args: argparse.Namespace) -> int:
     return 0
 
 
+QUERY_BIOCLIP_HELP = """\
+Export BioCLIP (open_clip ViT-B/16), used for ground-image and text queries, to one query bundle:
+image_encoder.onnx (pixels (1, 3, 224, 224) -> embedding), text_encoder.onnx (token ids (1, 77)
+-> embedding), the CLIP BPE vocabulary (bpe_simple_vocab_16e6.txt), parity.json, manifest.yaml.
+
+SOURCE formats (open_clip state-dict keys; open_clip itself is not imported):
+  directory      open_clip_config.json + open_clip_model.safetensors or open_clip_pytorch_model.bin
+                 (the layout of the published BioCLIP checkpoint); a .bin is read with
+                 torch.load(weights_only=True): tensors only, nothing is unpickled.
+  weights file   a .safetensors / .bin file; its config is open_clip_config.json beside it,
+                 else open_clip's ViT-B-16.
+
+The BPE vocabulary ships inside the open_clip package (bpe_simple_vocab_16e6.txt.gz); it is
+found in an installed open_clip without importing it, or give --vocab FILE.
+"""
+
+
+def run_query_bioclip(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from export.bioclip import export_bioclip
+
+    console = Console()
+    with console.status("exporting") as status:
+        result = export_bioclip(args.source, args.out, vocab=args.vocab, name=args.name,
+                                overwrite=args.overwrite, progress=lambda m: status.update(m))  # fmt: skip
+    for p in result.parity:
+        console.print(f"{p['tower']:>5} {p['input'][:48]:<48} cosine {p['cosine']:.7f}")
+    console.print(f"query bundle: {result.bundle_dir}")
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps({"bundle": str(result.bundle_dir), "parity": result.parity}, indent=2)
+        )
+    return 0
+
+
 def run_query_embed(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from onboard.vision.query_audio import SoundQueryEncoder
     from onboard.vision.query_bundle import load_query_bundle
 
     bundle = load_query_bundle(args.bundle)
-    if bundle.kind != "sound":
-        raise UserError(
-            f"query bundle {bundle.root} is a {bundle.kind} encoder; only sound (CLAP) query bundles can be "
-            "exported and embedded so far"
-        )
-    embedding = SoundQueryEncoder(bundle).embed_file(args.file, seed=args.seed)
+    if bundle.kind == "sound":
+        from onboard.vision.query_audio import SoundQueryEncoder
+
+        if args.text:
+            raise UserError(f"query bundle {bundle.root} is a sound encoder: give a .wav file, not --text")
+        embedding, what = SoundQueryEncoder(bundle).embed_file(args.query, seed=args.seed), "sound"
+    elif args.text:
+        from onboard.vision.query_clip import TextQueryEncoder
+
+        embedding, what = TextQueryEncoder(bundle).embed(args.query), "text"
+    else:
+        from onboard.vision.query_clip import ImageQueryEncoder
+
+        embedding, what = ImageQueryEncoder(bundle).embed_file(args.query), "image"
     out = Path(args.out)
     np.save(out, embedding)
-    print(f"{out}: ({embedding.shape[0]},) L2-normalised {bundle.kind} query embedding from {args.file}")
+    print(f"{out}: ({embedding.shape[0]},) L2-normalised {what} query embedding")
     return 0
 
 
@@ -259,17 +302,37 @@ def register(subparsers) -> None:
     qs.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
     qs.set_defaults(func=run_query_sound)
 
+    qb = sub.add_parser(
+        "query-bioclip",
+        help="export BioCLIP (open_clip ViT-B/16 image + text towers, BPE vocab) to a query bundle",
+        description=QUERY_BIOCLIP_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    qb.add_argument("source", help="open_clip directory or weights file (see SOURCE formats above)")
+    qb.add_argument("out", help="query bundle directory to create (must be empty unless --overwrite)")
+    qb.add_argument(
+        "--vocab", default=None, metavar="FILE", help="bpe_simple_vocab_16e6.txt(.gz) (default: open_clip's)"
+    )
+    qb.add_argument("--name", default=None, help="bundle name in the manifest (default: OUT's folder name)")
+    qb.add_argument("--overwrite", action="store_true", help="replace the contents of a non-empty OUT")
+    qb.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
+    qb.set_defaults(func=run_query_bioclip)
+
     qe = sub.add_parser(
         "query-embed",
-        help="turn a query file (a .wav sound) into a .npy embedding with an exported query bundle",
-        description="Embed one query with a query bundle: a mono/stereo PCM WAV at 48 kHz for a sound "
-        "bundle (stereo is averaged to mono; other rates are refused, resample first). The output is "
-        "a float32 .npy of the bundle's embedding_dim, L2-normalised, usable as a mission's query.embedding.",
+        help="turn a query (sound .wav, ground image, or --text) into a .npy embedding with a query bundle",
+        description="Embed one query with a query bundle. Sound bundle: a PCM WAV at 48 kHz (stereo is "
+        "averaged to mono; other rates are refused, resample first). BioCLIP bundle: an image file "
+        "(.png/.jpg), or with --text the raw taxonomy string (no prompt template). The output is a "
+        "float32 .npy of the bundle's embedding_dim, L2-normalised, usable as a mission's query.embedding.",
     )
-    qe.add_argument("bundle", help="query bundle directory (from `searchtta export query-sound`)")
-    qe.add_argument("file", help="the query file (.wav for sound)")
+    qe.add_argument("bundle", help="query bundle directory (from export query-sound / query-bioclip)")
+    qe.add_argument("query", help="the query: a .wav (sound), an image file, or the text with --text")
+    qe.add_argument("--text", action="store_true", help="QUERY is a text (taxonomy string), not a file")
     qe.add_argument("--out", required=True, metavar="NPY", help="where to write the embedding (.npy)")
-    qe.add_argument("--seed", type=int, default=0, help="seed of the crops of clips longer than 10 s (0)")
+    qe.add_argument(
+        "--seed", type=int, default=0, help="seed of the crops of sound clips longer than 10 s (0)"
+    )
     qe.set_defaults(func=run_query_embed)
 
     parser.set_defaults(func=lambda _args: parser.print_help() or 2)

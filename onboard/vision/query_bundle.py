@@ -5,7 +5,7 @@ manifest.yaml (format_version 1):
     format: search-tta-query-bundle
     format_version: 1
     name: clap-htsat-fused
-    kind: sound                      # sound (CLAP); image / text (BioCLIP) once exported
+    kind: sound                      # sound (CLAP) or image+text (BioCLIP: both towers + BPE vocab)
     embedding_dim: 512
     preprocessing: {...}             # what the runtime feeds the encoder (see query_audio.py)
     files:
@@ -31,7 +31,7 @@ from onboard.vision.bundle import MANIFEST_NAME, sha256_of
 
 FORMAT_NAME = "search-tta-query-bundle"
 FORMAT_VERSION = 1
-KINDS = ("sound", "image", "text")
+KINDS = ("sound", "image+text")  # image+text: BioCLIP (both towers, one bundle)
 ROLES = ("audio_encoder", "image_encoder", "text_encoder", "tokenizer_vocab", "parity_report")
 ALLOWED_SUFFIXES = (".onnx", ".json", ".txt", ".yaml")
 
