@@ -13,11 +13,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from onboard.clock import RealClock, SimClock
+from onboard.clock import RealClock
 from onboard.config import DeviceProfile, MissionConfig
 from onboard.core.grid import GeoBounds, GeoGrid, nearest_cell
 from onboard.errors import UserError
 from onboard.runtime.mission import MissionParts
+from onboard.runtime.sim_clock import PacedSimClock
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 COMPACT_BUNDLE = ASSETS / "compact"
@@ -191,7 +192,7 @@ def build_tta(encoder, query: np.ndarray, profile: DeviceProfile):
 
 
 def make_vehicle(url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, int], speedup: float | None):
-    """SimVehicle on a sped-up SimClock ("sim"), or MavsdkVehicle for a MAVLink URL (real time)."""
+    """SimVehicle on a sped-up PacedSimClock ("sim"), or MavsdkVehicle for a MAVLink URL (real time)."""
     from onboard.vehicle.base import GeoPoint
 
     if url in SIM_VEHICLES:
@@ -200,7 +201,7 @@ def make_vehicle(url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, 
         speed = cfg.sim.speedup if speedup is None else speedup
         if not (speed > 0 and math.isfinite(speed)):
             raise UserError(f"--speedup must be a finite number > 0, got {speed}")
-        clock = SimClock(speedup=speed)
+        clock = PacedSimClock(speedup=speed)  # stalls of the host do not become simulated hover time
         home = GeoPoint(*grid.cell_to_latlon(start), 0.0)
         params = SimVehicleParams(climb_rate_m_s=cfg.sim.climb_rate_m_s, rtl_speed_m_s=cfg.flight.speed_m_s,
                                   endurance_min=cfg.sim.battery_endurance_min)  # fmt: skip

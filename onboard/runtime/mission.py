@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -34,7 +35,8 @@ from onboard.runtime.tta_scheduler import MapUpdate, TTAScheduler
 from onboard.vehicle.base import GeoPoint, Vehicle, VehicleError, VehicleLinkLost
 
 TRACK_FILE = "track.csv"  # t (clock s), lat, lon, rel_alt_m; one line per ~2 s of flight
-POLL_S = 0.25  # clock seconds between arrival checks
+POLL_S = 0.25  # clock seconds between arrival checks near the target
+MAX_POLL_S = 2.0  # ... and at most this far from it
 RTL_RETRY_S = 1.0
 RTL_RETRY_FOR_S = 60.0  # keep re-sending RTL this long while the link is down (PX4 failsafe acts too)
 
@@ -231,6 +233,7 @@ class MissionRunner:
         while True:
             self._check_watch()
             pos = self.vehicle.telemetry().position
+            d = math.inf
             if pos is not None:
                 d = self.grid.distance_m((pos.lat, pos.lon), (target.lat, target.lon))
                 if d <= self.cfg.flight.arrival_radius_m and abs(pos.rel_alt_m - target.rel_alt_m) <= 2.0:
@@ -238,7 +241,23 @@ class MissionRunner:
             if self.clock.now() > deadline:
                 raise MissionAbort("arrival_timeout",
                                    f"not at ({target.lat:.6f}, {target.lon:.6f}) after {self.cfg.flight.arrival_timeout_s:g} s")  # fmt: skip
-            await self.clock.sleep(POLL_S)
+            # Poll sooner the closer we are: a few checks per leg instead of one every POLL_S.
+            eta = (
+                (d - self.cfg.flight.arrival_radius_m) / self.cfg.flight.speed_m_s
+                if math.isfinite(d)
+                else 0.0
+            )
+            await self._wait(min(max(0.5 * eta, POLL_S), MAX_POLL_S))
+
+    async def _wait(self, seconds: float) -> None:
+        """Sleep on the mission clock, waking at once if the telemetry watch trips."""
+        if self.watch.tripped.is_set():
+            return
+        sleeper = asyncio.ensure_future(self.clock.sleep(seconds))
+        tripped = asyncio.ensure_future(self.watch.tripped.wait())
+        _, pending = await asyncio.wait({sleeper, tripped}, return_when=asyncio.FIRST_COMPLETED)
+        for task in pending:
+            task.cancel()
 
     async def _sense(self, step: int, cell: tuple[int, int]) -> None:
         tel = self.vehicle.telemetry()
@@ -377,6 +396,8 @@ class MissionRunner:
 
     def _restore(self, ck: dict) -> int:
         """Rebuild state from a checkpoint; returns the step of the last TTA submission."""
+        if ck.get("mission") != self.cfg.name:
+            raise ValueError(f"it belongs to mission {ck.get('mission')!r}, not {self.cfg.name!r}")
         traj = [tuple(c) for c in ck["trajectory"]]
         if not traj or traj[0] != tuple(self.p.start_cell):
             raise ValueError("checkpoint trajectory does not start at the mission's start cell")

@@ -15,6 +15,7 @@ from onboard.core.grid import GeoBounds, GeoGrid
 from onboard.perception.detections import SimSensorSource
 from onboard.planners import make_planner
 from onboard.runtime.mission import MissionParts
+from onboard.runtime.sim_clock import PacedSimClock
 from onboard.vehicle.base import GeoPoint
 from onboard.vehicle.sim_vehicle import SimVehicle, SimVehicleParams
 
@@ -106,7 +107,7 @@ class FaultyPlanner:
 def make_parts(cfg: MissionConfig, speedup: float = math.inf, tta=None, planner=None, vehicle_params=None,
                period_steps: int = 5, deadline_s: float = 2.0) -> MissionParts:  # fmt: skip
     grid = GeoGrid(BOUNDS)
-    clock = SimClock(speedup=speedup)
+    clock = SimClock(speedup=speedup) if math.isinf(speedup) else PacedSimClock(speedup=speedup)
     home = GeoPoint(*grid.cell_to_latlon(tuple(cfg.start_cell)))
     vehicle = SimVehicle(clock, home, vehicle_params or SimVehicleParams())
     return MissionParts(
