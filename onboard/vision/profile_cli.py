@@ -94,28 +94,25 @@ def _trunk_precisions(bundle, providers, threads, tiles, repeats, say) -> dict:
     gpu = providers[0] != "CPUExecutionProvider"
     wanted = [p for p in ("fp32", "int8" if not gpu else "fp16") if bundle.find("trunk", p)]
     head32 = open_session(bundle.path("head", "fp32"), providers, threads)
-    out, ref = {}, None
+    say(f"timing the {', '.join(wanted)} trunks (interleaved, so load changes hit them alike)")
+    sessions = {p: open_session(bundle.path("trunk", p), providers, threads) for p in wanted}
+    runs: dict[str, list[float]] = {p: [] for p in wanted}
+    patches: dict[str, list[np.ndarray]] = {p: [] for p in wanted}
+    for px in pixels:
+        for precision, trunk in sessions.items():
+            tokens = trunk.run([TRUNK_OUTPUT], {TRUNK_INPUT: px})[0]  # also the warm-up run
+            patches[precision].append(head32.run([HEAD_OUTPUT], {HEAD_INPUT: tokens})[0][0])
+        for _ in range(repeats):
+            for precision, trunk in sessions.items():
+                runs[precision].extend(
+                    time_median(lambda px=px, s=trunk: s.run([TRUNK_OUTPUT], {TRUNK_INPUT: px}), 1).runs_s
+                )
+    out = {}
     for precision in wanted:
-        say(f"timing the {precision} trunk")
-        trunk = open_session(bundle.path("trunk", precision), providers, threads)
-        patches = []
-        runs = []
-        for px in pixels:
-            timing = time_median(
-                lambda px=px, s=trunk: s.run([TRUNK_OUTPUT], {TRUNK_INPUT: px}), repeats, warmup=1
-            )
-            runs.extend(timing.runs_s)
-            tokens = trunk.run([TRUNK_OUTPUT], {TRUNK_INPUT: px})[0]
-            patches.append(head32.run([HEAD_OUTPUT], {HEAD_INPUT: tokens})[0][0])
-        entry = {
-            "median_s": float(np.median(runs)),
-            "runs": len(runs),
-            "file": bundle.path("trunk", precision).name,
-        }
-        if ref is None:
-            ref = patches
-        else:
-            lo, mean = cosine_stats(np.concatenate(ref), np.concatenate(patches))
+        entry = {"median_s": float(np.median(runs[precision])), "runs": len(runs[precision]),
+                 "file": bundle.path("trunk", precision).name}  # fmt: skip
+        if precision != "fp32":
+            lo, mean = cosine_stats(np.concatenate(patches["fp32"]), np.concatenate(patches[precision]))
             entry.update(patch_cosine_vs_fp32_min=lo, patch_cosine_vs_fp32_mean=mean)
         out[precision] = entry
     return out
@@ -194,9 +191,8 @@ def run_profile(args, say=lambda _msg: None) -> dict:
             int8 = (args.precision or profile.precision) == "int8"
             res = export_bundle(model, Path(tmp.name) / "b", int8=int8, fp16=False, parity_image_count=1)
             precision = "int8" if int8 and "int8" not in res.dropped else "fp32"
-            encoder = SatelliteEncoder(
-                load_bundle(res.bundle_dir), precision, providers, intra_op_threads=threads
-            )
+            bundle = load_bundle(res.bundle_dir)
+            encoder = SatelliteEncoder(bundle, precision, providers, intra_op_threads=threads)
             result["source"]["trunk"] = f"onnxruntime {providers[0]} {precision} (temporary export)"
         else:
             encoder = TorchTrunkEncoder(model)
@@ -269,7 +265,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     result["speedup_vs_reference"] = t.median_s / head if head else None
     result["peak_rss_mb_total"] = peak_rss_mb()
 
-    if args.bundle:
+    if args.bundle or tmp is not None:  # every trunk precision of the (possibly temporary) bundle
         result["trunk_precisions"] = _trunk_precisions(bundle, providers, threads, tiles, args.repeats, say)
         tp = result["trunk_precisions"]
         if "int8" in tp and "fp32" in tp:
