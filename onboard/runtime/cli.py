@@ -188,7 +188,7 @@ def _report(summary: dict, paths: dict) -> None:
     t = Table(title=f"mission {summary['split']}: {summary['end_reason']}", show_header=False)
     for key in ("steps", "found_pct", "targets_detected", "explored_pct", "flight_time_s", "distance_m",
                 "tta_submitted", "tta_updates_applied", "tta_fallbacks", "tta_latency_mean_s",
-                "tta_staleness_steps_mean", "clock_speedup", "loop_lag_max_ms",
+                "tta_staleness_steps_mean", "clock_speedup", "loop_lag_max_ms", "loop_cpu_max_ms",
                 "wall_s", "startup_s", "outputs_s", "total_wall_s"):  # fmt: skip
         v = summary.get(key)
         t.add_row(key, f"{v:.3f}" if isinstance(v, float) else str(v))
