@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -132,6 +133,10 @@ class MissionRunner:
                  planner=self.cfg.planner, resumed_at_step=self.state.steps_taken)  # fmt: skip
         if self.scheduler is not None:  # pre-flight, before lag is measured: one-off start-up costs
             self.scheduler.warm_up(self.state.position)
+        # Move everything loaded so far (torch, models, scenario) out of the collector's reach: a
+        # full collection over it takes 100+ ms with the GIL held, in whichever thread triggers it.
+        gc.collect()
+        gc.freeze()
         self.started_wall = time.perf_counter()
         tasks = [asyncio.create_task(self.lag.run(), name="loop-lag")]
         try:
