@@ -236,7 +236,7 @@ class FlightConfig:
     altitude_m: float = 60.0
     speed_m_s: float = 12.0
     arrival_radius_m: float = 3.0
-    arrival_timeout_s: float = 120.0  # clock seconds to reach a cell before the vehicle counts as stuck
+    arrival_timeout_s: float = 60.0  # clock seconds beyond the leg's expected flight time: then stuck
     ready_timeout_s: float = 60.0
     takeoff_timeout_s: float = 120.0
 
@@ -415,7 +415,7 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
         altitude_m=f.num("altitude_m", 60.0, lo=0.0, lo_open=True),
         speed_m_s=f.num("speed_m_s", 12.0, lo=0.0, lo_open=True, hi=30.0),
         arrival_radius_m=f.num("arrival_radius_m", 3.0, lo=0.0, lo_open=True),
-        arrival_timeout_s=f.num("arrival_timeout_s", 120.0, lo=0.0, lo_open=True),
+        arrival_timeout_s=f.num("arrival_timeout_s", 60.0, lo=0.0, lo_open=True),
         ready_timeout_s=f.num("ready_timeout_s", 60.0, lo=0.0, lo_open=True),
         takeoff_timeout_s=f.num("takeoff_timeout_s", 120.0, lo=0.0, lo_open=True),
     )

@@ -234,7 +234,10 @@ class MissionRunner:
         except GeofenceViolation as exc:
             raise MissionAbort("geofence_block", f"refused to command {exc}") from None
         await self._command(self.vehicle.goto, target, self.cfg.flight.speed_m_s)
-        deadline = self.clock.now() + self.cfg.flight.arrival_timeout_s
+        pos = self.vehicle.telemetry().position
+        leg_m = self.grid.distance_m((pos.lat, pos.lon), (target.lat, target.lon)) if pos is not None else 0.0
+        # The expected flight time plus a slack: a resumed mission's first leg can cross the area.
+        deadline = self.clock.now() + leg_m / self.cfg.flight.speed_m_s + self.cfg.flight.arrival_timeout_s
         while True:
             self._check_watch()
             pos = self.vehicle.telemetry().position
@@ -245,7 +248,7 @@ class MissionRunner:
                     return
             if self.clock.now() > deadline:
                 raise MissionAbort("arrival_timeout",
-                                   f"not at ({target.lat:.6f}, {target.lon:.6f}) after {self.cfg.flight.arrival_timeout_s:g} s")  # fmt: skip
+                                   f"not at ({target.lat:.6f}, {target.lon:.6f}) {self.cfg.flight.arrival_timeout_s:g} s after the expected arrival")  # fmt: skip
             # Poll sooner the closer we are: a few checks per leg instead of one every POLL_S.
             eta = (
                 (d - self.cfg.flight.arrival_radius_m) / self.cfg.flight.speed_m_s

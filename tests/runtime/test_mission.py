@@ -246,3 +246,18 @@ def test_unexpected_error_in_flight_brings_the_vehicle_back(tmp_path):
     assert summary["end_reason"] == "runtime_error" and "KeyError" in summary["end_detail"]
     assert any(e["event"] == "runtime_error" and "Traceback" in e["traceback"] for e in events(runner))
     assert_landed_home(runner)
+
+
+def test_vehicle_not_following_commands_times_out_then_returns(tmp_path):
+    cfg = mission_cfg(tmp_path, flight={"arrival_timeout_s": 20.0})
+    runner = MissionRunner(make_parts(cfg, speedup=200), cfg.output_dir)
+    real_goto = runner.vehicle.goto
+
+    async def stuck_goto(target, speed):
+        if runner.state.steps_taken < 3:
+            await real_goto(target, speed)  # later commands are acknowledged but not flown
+
+    runner.vehicle.goto = stuck_goto
+    summary = run(runner)
+    assert summary["end_reason"] == "arrival_timeout" and summary["steps"] == 3
+    assert_landed_home(runner)
