@@ -16,18 +16,18 @@ tta:
 # Expected latencies (seconds) with the real ViT-L/14 @ 336 architecture (random weights: dense-layer
 # timings do not depend on the values). See latency_notes for where each figure comes from.
 expected_latency_s:
-  first_map: 4.06
-  tta_update: 0.36
-  tta_update_reference: 27.2
-  kmeans: 0.18
+  first_map: 2.3
+  tta_update: 0.48
+  tta_update_reference: 20.0
+  kmeans: 0.19
   planner_step: 0.0001
 latency_notes:
-  first_map: "measured: searchtta profile --arch vit-l-14-336 --profile x86-cpu-2, torch fp32 trunk (the int8 ONNX trunk is faster), 2-core x86-64 VM, load ~4.3"
-  tta_update: "measured: same run, head scope (last block + projection), 151-sample trajectory, median of 5"
-  tta_update_reference: "measured: same run, whole-encoder forward + backward + Adam + forward (304 M parameters), once"
-  kmeans: "measured: same run, select_regions on 576 x 512 (k = 1..8 + silhouettes), median of 5"
-  planner_step: "measured: same run, Information Surfing next_cell, median of 50"
-latency_source: "`searchtta profile --arch vit-l-14-336 --profile x86-cpu-2` on the project's shared 2-core VM (2026-12-13)"
+  first_map: "measured: int8 ONNX ViT-L trunk 2.23 s (median of 3, interleaved with fp32 7.88 s; searchtta profile --arch vit-l-14-336 --arch-trunk onnx), plus head and map"
+  tta_update: "measured: searchtta profile --arch vit-l-14-336 --profile x86-cpu-2, head scope, 151 samples, medians 0.36 s and 0.48 s in two runs (load ~4)"
+  tta_update_reference: "measured: same runs, whole-encoder forward + backward + Adam + forward (304 M parameters): 27.2 s and 19.9 s"
+  kmeans: "measured: same runs, select_regions on 576 x 512 (k = 1..8 + silhouettes): 0.18 s and 0.19 s"
+  planner_step: "measured: same runs, Information Surfing next_cell, median of 50"
+latency_source: "`searchtta profile` with the ViT-L/14@336 architecture on the project's shared 2-core x86-64 VM (2026-12-13)"
 # Limits `searchtta profile` checks (pass/fail). *_s / *_mb are maxima; min_speedup_vs_reference
 # is the head-scope update's required speed-up over the reference procedure in the same run.
 budgets:
