@@ -209,25 +209,16 @@ def run_query_embed(args: argparse.Namespace) -> int:
     import numpy as np
 
     from onboard.vision.query_bundle import load_query_bundle
+    from onboard.vision.query_embed import embed_query
 
-    bundle = load_query_bundle(args.bundle)
-    if bundle.kind == "sound":
-        from onboard.vision.query_audio import SoundQueryEncoder
-
-        if args.text:
-            raise UserError(f"query bundle {bundle.root} is a sound encoder: give a .wav file, not --text")
-        embedding, what = SoundQueryEncoder(bundle).embed_file(args.query, seed=args.seed), "sound"
-    elif args.text:
-        from onboard.vision.query_clip import TextQueryEncoder
-
-        embedding, what = TextQueryEncoder(bundle).embed(args.query), "text"
-    else:
-        from onboard.vision.query_clip import ImageQueryEncoder
-
-        embedding, what = ImageQueryEncoder(bundle).embed_file(args.query), "image"
+    bundle_kind = load_query_bundle(args.bundle).kind
+    if bundle_kind == "sound" and args.text:
+        raise UserError(f"query bundle {args.bundle} is a sound encoder: give a .wav file, not --text")
+    kind = "sound" if bundle_kind == "sound" else ("text" if args.text else "image")
+    embedding = embed_query(args.bundle, kind, args.query, seed=args.seed)
     out = Path(args.out)
     np.save(out, embedding)
-    print(f"{out}: ({embedding.shape[0]},) L2-normalised {what} query embedding")
+    print(f"{out}: ({embedding.shape[0]},) L2-normalised {kind} query embedding")
     return 0
 
 

@@ -109,3 +109,13 @@ def test_profile_help_documents_the_measurements(capsys):
         main(["profile", "--help"])
     text = capsys.readouterr().out
     assert "reference procedure" in text and "--arch-trunk" in text and "budgets" in text
+
+
+def test_profile_arch_with_a_temporary_onnx_export(tiny_config, tmp_path):
+    out_path = tmp_path / "p.json"
+    argv = ["profile", "--arch-config", str(tiny_config), "--arch-trunk", "onnx", "--scopes", "head",
+            "--profile", "x86-cpu-2", "--json", str(out_path), *FAST]  # fmt: skip
+    assert main(argv) == 0
+    out = json.loads(out_path.read_text())
+    assert out["source"]["trunk"] == "onnxruntime CPUExecutionProvider int8 (temporary export)"
+    assert set(out["tta_update_s"]) == {"head"} and set(out["trunk_precisions"]) == {"fp32", "int8"}
