@@ -32,10 +32,13 @@ examples:
   searchtta run --mission my.yaml --vehicle udpin://127.0.0.1:14540   # PX4 over MAVLink (real time)
   searchtta run --mission my.yaml --resume        # continue a killed mission from its checkpoint
 
-time: with the simulated vehicle, flight runs on a simulated clock --speedup times faster than
-real time, while the TTA worker and its deadline run in real seconds (compute is real). So at a
-speed-up of S an update that takes L s reaches the planner about L*S simulated seconds after it
-was submitted; the events log it as staleness_steps. Lower --speedup for timing-faithful runs.
+time: with the simulated vehicle, flight runs on a simulated clock paced at --speedup times real
+time (default 50: a 256-step mission flies ~40 simulated minutes in about a minute); moments when
+the host is busy do not count as flight time. The TTA worker, its deadline (device profile), the
+planner-stall limit and the loop-lag monitor run in real seconds, because compute is real. So at
+a speed-up of S an update that takes L s reaches the planner about L*S simulated seconds after it
+was submitted (summary: tta_staleness_steps_*); use --speedup 1 for timing-faithful runs.
+exit codes: 0 budget flown, 1 mission ended early (safety reaction, vehicle error), 2 bad input.
 """
 
 
