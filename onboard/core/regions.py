@@ -32,7 +32,7 @@ class Regions:
         return np.bincount(self.labels, minlength=self.k)
 
 
-def kmeans(x: np.ndarray, k: int, seed: int = 0, attempts: int = 4) -> tuple[np.ndarray, float]:
+def kmeans(x: np.ndarray, k: int, seed: int = 0, attempts: int = 2) -> tuple[np.ndarray, float]:
     """(labels, inertia) of OpenCV k-means++ with `attempts` restarts."""
     data = np.ascontiguousarray(x, dtype=np.float32)
     if k == 1:

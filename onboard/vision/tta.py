@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from onboard.core.regions import Regions, select_regions
 from onboard.core.scoremap import ScoreMap, to_grid
@@ -32,7 +33,7 @@ SCOPES = ("head", "last-k", "full")
 # --suite synth` sweeps on the compact model (docs/tta.md). The reference value (1.0) was tuned
 # for ViT-L/14 full fine-tuning; one Adam step moves every weight by about lr, so a small model
 # adapted in a few layers needs a larger step to change its map measurably.
-DEFAULT_LR_SCALE = {"head": 300.0, "last-k": 300.0, "full": 300.0}
+DEFAULT_LR_SCALE = {"head": 100.0, "last-k": 100.0, "full": 100.0}
 
 
 class TTAEngine:
@@ -80,12 +81,15 @@ class TTAEngine:
         tokens = encoder.trunk_tokens()
         layers = list(head.vision_model.encoder.layers.values())
         if scope == "last-k":
-            if not 1 <= last_k <= len(layers):
-                raise UserError(f"last_k must be in 1..{len(layers)} (head blocks), got {last_k}")
+            if not 0 <= last_k <= len(layers):
+                raise UserError(
+                    f"last_k must be in 0..{len(layers)} (head blocks; 0 = projection only), got {last_k}"
+                )
+            frozen = len(layers) if last_k == 0 else len(layers) - last_k
             with torch.no_grad():
-                for layer in layers[:-last_k]:
+                for layer in layers[:frozen]:
                     tokens = layer(tokens)
-            layers = layers[-last_k:]
+            layers = layers[frozen:]
         for p in head.parameters():
             p.requires_grad_(False)
         self.params = [p for layer in layers for p in layer.parameters()] + list(
@@ -94,8 +98,12 @@ class TTAEngine:
         for p in self.params:
             p.requires_grad_(True)
         cached, config, proj = tokens.detach(), head.config, head.visual_projection
+        if not layers:  # projection only: every block ran once above; keep the patch tokens
+            hidden = cached[0, 1:]
+            self._forward = lambda idx: F.normalize(proj(hidden if idx is None else hidden[idx]), dim=-1)
+        else:
+            self._forward = lambda idx: _run_head(config, layers, proj, cached, idx)[0]
         self.model = head
-        self._forward = lambda idx: _run_head(config, layers, proj, cached, idx)[0]
 
     def _reset(self) -> None:
         with torch.no_grad():
