@@ -220,6 +220,7 @@ class QueryConfig:
     kind: str  # embedding | name | image | text | sound | scenario
     path: Path | None = None
     text: str | None = None  # the text query, or the bundle embedding's name
+    encoder: Path | None = None  # query-encoder bundle (BioCLIP image+text, CLAP sound) for raw queries
 
 
 @dataclass(frozen=True)
@@ -370,10 +371,13 @@ def _query(q: _Section, base: Path) -> QueryConfig:
     if len(given) != 1:
         raise q.error("embedding", f"give exactly one of {', '.join(QUERY_KINDS)}, got {given or 'none'}")
     kind = given[0]
+    encoder = q.path("encoder", base)
+    if encoder is not None and kind in ("embedding", "name"):
+        raise q.error("encoder", f"only for image, text or sound queries, not with query.{kind}")
     if kind in ("text", "name"):
-        query = QueryConfig(kind=kind, text=q.text(kind))
+        query = QueryConfig(kind=kind, text=q.text(kind), encoder=encoder)
     else:
-        query = QueryConfig(kind=kind, path=q.path(kind, base))
+        query = QueryConfig(kind=kind, path=q.path(kind, base), encoder=encoder)
     q.check_unknown()
     return query
 

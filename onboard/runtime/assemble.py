@@ -119,10 +119,14 @@ def load_query(cfg: MissionConfig, scenario: Scenario, bundle) -> np.ndarray:
             raise UserError(f"query.name: bundle {bundle.root} has no query embedding {q.text!r} "
                             f"(has: {', '.join(sorted(named)) or 'none'})")  # fmt: skip
         emb = named[q.text]
+    elif q.encoder is not None:
+        from onboard.vision.query_embed import embed_query
+
+        emb = embed_query(q.encoder, q.kind, q.text if q.kind == "text" else q.path)
     else:
         raise UserError(
-            f"query.{q.kind}: bundle {bundle.root} has no {q.kind} query encoder "
-            "(BioCLIP / CLAP export comes later); give query.embedding (a precomputed .npy) instead"
+            f"query.{q.kind}: bundle {bundle.root} has no {q.kind} query encoder; give query.encoder "
+            "(a BioCLIP / CLAP query bundle from `searchtta export`) or query.embedding (a .npy)"
         )
     emb = np.asarray(emb, dtype=np.float64).reshape(-1)
     if emb.shape != (dim,) or not np.all(np.isfinite(emb)) or not np.linalg.norm(emb) > 0:

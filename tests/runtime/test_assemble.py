@@ -44,3 +44,36 @@ def test_geotiff_without_rasterio_names_the_extra(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "rasterio", None)
     with pytest.raises(UserError, match=r"search-tta-onboard\[geotiff\]"):
         read_geotiff(tmp_path / "x.tif")
+
+
+def test_raw_queries_go_through_the_query_encoder_bundle(tmp_path, monkeypatch):
+    from onboard.config import parse_mission
+    from onboard.errors import UserError as Err
+    from onboard.runtime.assemble import load_query
+
+    (tmp_path / "area.png").write_bytes(b"x")
+    (tmp_path / "call.wav").write_bytes(b"RIFF")
+    (tmp_path / "clap").mkdir()
+    area = {"image": "area.png", "bounds": {"min_lat": 1, "max_lat": 1.02, "min_lon": 2, "max_lon": 2.02}}
+    cfg = parse_mission({"area": area, "query": {"sound": "call.wav", "encoder": "clap"}}, "m.yaml", tmp_path)
+    calls = []
+
+    def fake_embed(bundle_dir, kind, value, **kw):
+        calls.append((bundle_dir, kind, value))
+        return np.full(512, 2.0)
+
+    monkeypatch.setattr("onboard.vision.query_embed.embed_query", fake_embed)
+
+    class Bundle:
+        root = "compact"
+
+        class manifest:
+            embedding_dim = 512
+
+    emb = load_query(cfg, None, Bundle())
+    assert calls == [((tmp_path / "clap").resolve(), "sound", (tmp_path / "call.wav").resolve())]
+    assert np.linalg.norm(emb) == pytest.approx(1.0)
+    with pytest.raises(Err, match="query.encoder: only for image, text or sound"):
+        parse_mission(
+            {"area": area, "query": {"embedding": "call.wav", "encoder": "clap"}}, "m.yaml", tmp_path
+        )
