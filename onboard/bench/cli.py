@@ -16,7 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from onboard.bench.suites import SUITES, BenchOptions, episodes, run_one, validate
-from onboard.core.metrics import EpisodeMetrics, aggregate
+from onboard.core.metrics import BENCH_FIGURES, EpisodeMetrics, aggregate
 from onboard.errors import UserError
 from onboard.planners import PLANNERS
 
@@ -187,18 +187,7 @@ def run(args) -> int:
         title=f"searchtta bench: {opts.suite}/{opts.split}, {opts.planner}, B={opts.budget}"
         + (f", TTA ({opts.tta_scope})" if opts.tta else "")
     )
-    keys = [
-        "episodes",
-        "found_pct",
-        "found_pct_bot5",
-        "found_pct_bot2",
-        "steps_to_first_mean",
-        "explored_pct",
-        "rmse_first",
-        "rmse_mid",
-        "rmse_last",
-        "wall_s",
-    ]
+    keys = ["episodes", *BENCH_FIGURES, "wall_s"]
     for k in keys:
         table.add_column(k.replace("_pct", " %").replace("_", " "), justify="right")
     table.add_row(*[_fmt(summary[k]) for k in keys])

@@ -10,6 +10,19 @@ import numpy as np
 
 from onboard.core.grid import FRAME_PX, GRID_N, cell_of_pixel
 
+# The figures every bench / mission summary reports (architecture.md, "Bench JSON keys").
+BENCH_FIGURES = (
+    "found_pct",
+    "found_pct_bot5",
+    "found_pct_bot2",
+    "steps_to_first_mean",
+    "explored_pct",
+    "rmse_first",
+    "rmse_mid",
+    "rmse_last",
+)
+BENCH_KEYS = ("suite", "split", "planner", "budget", "tta", "episodes", *BENCH_FIGURES, "wall_s")
+
 
 @dataclass
 class EpisodeMetrics:

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from onboard.core.episode import EpisodeState
-from onboard.core.metrics import aggregate, episode_metrics, rmse, steps_to_first
+from onboard.core.metrics import BENCH_FIGURES, aggregate, episode_metrics, rmse, steps_to_first
 from onboard.core.sensor import observed_mask, observing_cells
 
 if TYPE_CHECKING:
@@ -77,19 +77,7 @@ def mission_summary(r: MissionRunner) -> dict:
         "budget": r.cfg.budget,
         "tta": r.scheduler is not None,
         "episodes": 1,
-        **{
-            k: figures.get(k)
-            for k in (
-                "found_pct",
-                "found_pct_bot5",
-                "found_pct_bot2",
-                "steps_to_first_mean",
-                "explored_pct",
-                "rmse_first",
-                "rmse_mid",
-                "rmse_last",
-            )
-        },  # fmt: skip
+        **{k: figures.get(k) for k in BENCH_FIGURES},
         "wall_s": round(r.wall_s, 3),
         "steps": r.state.steps_taken,
         "end_reason": r.end_reason,

@@ -6,6 +6,7 @@ import pytest
 from onboard.bench.avs import avs_bench_episodes, avs_gt_episodes, find_data_dir, load_gt_map, load_starts
 from onboard.cli import main
 from onboard.core.grid import nearest_cell
+from onboard.core.metrics import BENCH_KEYS
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,7 @@ def test_bench_json_csv(tmp_path, capsys):
     )
     assert rc == 0
     d = json.loads(path.read_text())
-    for k in [
+    spec_keys = [
         "suite",
         "split",
         "planner",
@@ -75,8 +76,8 @@ def test_bench_json_csv(tmp_path, capsys):
         "rmse_mid",
         "rmse_last",
         "wall_s",
-    ]:
-        assert k in d
+    ]
+    assert list(BENCH_KEYS) == spec_keys and set(spec_keys) <= set(d)
     assert d["episodes"] == 12 and 0 < d["found_pct"] < 100
     assert len(path.with_suffix(".csv").read_text().splitlines()) == 13
 
