@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import socket
+import sys
+from pathlib import Path
 
 import pytest
 
 from onboard.vehicle.sitl_lite import SitlLite
+
+# The vehicle tests import helpers as `tests.vehicle.conftest` / `tests.runtime.*`: make the repo root
+# importable under plain `pytest` too (not only `python -m pytest`, which adds the working directory).
+REPO_ROOT = str(Path(__file__).resolve().parents[2])
+if REPO_ROOT not in sys.path:
+    sys.path.insert(0, REPO_ROOT)
 
 
 def pytest_configure(config) -> None:
