@@ -1,49 +1,91 @@
-"""End to end: the mission loop (same runner as the embedded default) flies >= 10 steps with TTA on
+"""End to end at the runtime level: the mission loop (the runner `searchtta run` uses) with the real
+parts - SynthAVS scenario, shipped compact bundle, real TTA engine in its worker - flies >= 10 steps
 through MavsdkVehicle and real mavsdk against the sitl-lite vehicle on 127.0.0.1."""
 
 from __future__ import annotations
 
-import asyncio
-import json
-
+import numpy as np
 import pytest
 
-from onboard.clock import RealClock
-from onboard.runtime.mission import MissionRunner
-from onboard.vehicle.base import GeoPoint
-from onboard.vehicle.mavsdk_vehicle import MavsdkVehicle, MavsdkVehicleConfig
-from tests.runtime.fakes import FakeTTA, make_parts, mission_cfg
+from onboard.core.episode import EpisodeState
+from onboard.runtime.outputs import write_outputs
+from tests.vehicle.conftest import udp_port_is_free
+from tests.vehicle.mavsdk_mission import fly, prepare
 
 pytestmark = [pytest.mark.mavlink, pytest.mark.timeout(120)]
 
 
-def test_mission_through_mavsdk_against_sitl_lite(tmp_path, sitl_factory):
-    cfg = mission_cfg(
-        tmp_path, budget=10, flight={"altitude_m": 20.0, "speed_m_s": 12.0, "ready_timeout_s": 20.0}
-    )
-    parts = make_parts(cfg, tta=FakeTTA(), period_steps=3)
-    home = parts.vehicle.telemetry().home or GeoPoint(*parts.grid.cell_to_latlon(tuple(cfg.start_cell)))
-    sitl = sitl_factory(speedup=20.0, home=(home.lat, home.lon, 50.0))
-    vehicle = MavsdkVehicle(
-        MavsdkVehicleConfig(url=f"udpin://127.0.0.1:{sitl.target_port}", action_timeout_s=5.0)
-    )
-    parts.vehicle, parts.clock = vehicle, RealClock()
-
-    summary = asyncio.run(MissionRunner(parts, cfg.output_dir).run())  # the runner connects / disconnects
+def test_mission_with_real_tta_through_mavsdk_against_sitl_lite(tmp_path, sitl_factory):
+    f = prepare(tmp_path, sitl_factory)
+    summary = fly(f)
+    r, grid, sitl = f.runner, f.parts.grid, f.sitl
     assert summary["end_reason"] == "budget_end" and summary["steps"] == 10, summary
-    assert summary["tta_updates_applied"] >= 1
-    events = [json.loads(line) for line in (cfg.output_dir / "events.jsonl").read_text().splitlines()]
-    kinds = [e["event"] for e in events]
-    assert kinds.count("step") == 11 and "return_to_launch" in kinds and "landed" in kinds
-    # geofence: the search area plus margin reached the vehicle
+    ev, kinds = f.events(), f.kinds()
+    assert kinds.count("step") == 11  # the start cell plus 10 steps
+
+    # TTA: at least one real update was submitted, and each one was applied or fell back with a reason
+    assert summary["tta"] is True and summary["tta_submitted"] >= 1
+    applied = [e for e in ev if e["event"] == "tta_applied"]
+    fallbacks = [e for e in ev if e["event"] == "tta_fallback"]
+    assert len(applied) == summary["tta_updates_applied"] and len(fallbacks) == summary["tta_fallbacks"]
+    assert applied or fallbacks
+    assert all(e.get("reason") for e in fallbacks)
+    assert len(r.map_versions) == 1 + len(applied)
+    if applied:  # the adapted map reached the planner and differs from the model's first map
+        assert not np.allclose(np.load(r.out / "maps" / "map_0000.npy"), r.current_map)
+
+    # detections: exactly what the reference sensor sees from the cells flown (positions from MAVSDK)
+    state = EpisodeState(targets=f.parts.gt_targets, start=f.parts.start_cell, budget=r.cfg.budget)
+    for cell in r.state.trajectory[1:]:
+        state.step(cell)
+    assert r.counts == state.new_per_step
+    assert summary["targets_detected"] == len(state.found) == kinds.count("detection")
+    for d in r.detections:
+        assert grid.bounds.min_lat <= d["lat"] <= grid.bounds.max_lat
+        assert grid.bounds.min_lon <= d["lon"] <= grid.bounds.max_lon
+
+    # each step was sensed at its cell centre (within the arrival radius)
+    steps = [e for e in ev if e["event"] == "step"]
+    for e, cell in zip(steps, r.state.trajectory, strict=True):
+        assert (
+            grid.distance_m((e["lat"], e["lon"]), grid.cell_to_latlon(cell)) <= r.cfg.flight.arrival_radius_m
+        )
+
+    # geofence: the vehicle received one inclusion polygon = the search area plus the margin
     fences = sitl.fence_polygons()
-    assert len(fences) == 1 and len(fences[0]) >= 4
-    b = parts.grid.bounds
-    lats, lons = [p[0] for p in fences[0]], [p[1] for p in fences[0]]
-    assert min(lats) < b.min_lat and max(lats) > b.max_lat and min(lons) < b.min_lon and max(lons) > b.max_lon
-    # the track ended at home, landed and disarmed; detections were recorded
+    assert len(fences) == 1
+    np.testing.assert_allclose(fences[0], r.fence.polygon(), atol=2e-7)  # MAVLink int32 1e-7 deg
+    margin = r.cfg.safety.geofence_margin_m
+    for lat, lon in grid.bounds.polygon():  # every corner of the area lies >= margin inside the fence
+        e, n = grid.latlon_to_local(lat, lon)
+        assert r.fence.east[0] + margin - 1 <= e <= r.fence.east[1] - margin + 1
+        assert r.fence.north[0] + margin - 1 <= n <= r.fence.north[1] - margin + 1
+
+    # track: from home at mission altitude over the cells, inside the fence, back home
+    track = f.track()
+    assert len(track) >= 10
+    assert all(r.fence.violation(_geo(p)) is None for p in track)
+    t_rtl = next(e["t"] for e in ev if e["event"] == "return_to_launch")
+    search = [p[3] for p in track if p[0] < t_rtl and p[3] > 5.0]  # RTL itself climbs to RTL_RETURN_ALT
+    assert search and max(search) == pytest.approx(r.cfg.flight.altitude_m, abs=1.5)
+    home = sitl.state().home
+    assert grid.distance_m(track[-1][1:3], home[:2]) < 5.0
+    legs = sum(grid.distance_m(grid.cell_to_latlon(a), grid.cell_to_latlon(b))
+               for a, b in zip(r.state.trajectory, r.state.trajectory[1:], strict=False))  # fmt: skip
+    assert summary["distance_m"] >= 0.9 * legs
+
+    # return to launch, landing, disarm at home; the vehicle never faulted
+    assert kinds.index("budget_end") < kinds.index("return_to_launch") < kinds.index("landed")
     st = sitl.state()
     assert not st.armed and not st.in_air
-    assert parts.grid.distance_m((st.lat, st.lon), (st.home[0], st.home[1])) < 1.0
-    assert summary["targets_detected"] >= 0 and summary["distance_m"] > 9 * 100
-    assert not vehicle.fault
+    assert grid.distance_m((st.lat, st.lon), home[:2]) < 1.0
+    assert f.vehicle.fault is None
+    paths = write_outputs(r, summary)  # the usual outputs from a MAVLink flight
+    assert all(p.stat().st_size > 0 for p in paths.values())
+    assert udp_port_is_free(f.port)  # MAVSDK released its socket
+
+
+def _geo(p):
+    from onboard.vehicle.base import GeoPoint
+
+    return GeoPoint(p[1], p[2], p[3])
