@@ -33,7 +33,7 @@ from onboard.runtime.lag import LoopLagMonitor
 from onboard.runtime.recorder import CHECKPOINT_VERSION, EventLog, fsync_file, write_json_atomic
 from onboard.runtime.safety import FlightStats, Geofence, GeofenceViolation, TelemetryWatch
 from onboard.runtime.tta_scheduler import MapUpdate, TTAScheduler
-from onboard.vehicle.base import GeoPoint, Vehicle, VehicleError, VehicleLinkLost
+from onboard.vehicle.base import GeoPoint, Vehicle, VehicleError, VehicleLinkLost, VehicleModeTakeover
 
 TRACK_FILE = "track.csv"  # t (clock s), lat, lon, rel_alt_m; one line per ~2 s of flight
 POLL_S = 0.25  # clock seconds between arrival checks near the target
@@ -311,6 +311,8 @@ class MissionRunner:
             await fn(*args)
         except VehicleLinkLost as exc:
             raise MissionAbort("link_lost", str(exc)) from None
+        except VehicleModeTakeover as exc:
+            raise MissionAbort("mode_takeover", str(exc)) from None
         except VehicleError as exc:
             raise MissionAbort("vehicle_error", str(exc)) from None
 
@@ -326,9 +328,15 @@ class MissionRunner:
         """Low battery: straight home. Everything else: hold first (stop where we are), then home."""
         self.end_reason, self.end_detail = reason, detail
         self.log("safety_reaction", reason=reason, detail=detail, step=self.state.steps_taken)
+        if reason == "mode_takeover":
+            # A pilot or PX4 failsafe has the vehicle: commanding now would fight it.
+            self.log("yielded", detail=detail)
+            return
         tel = self.vehicle.telemetry()
-        if not tel.in_air and not tel.armed:
-            return  # still on the ground: nothing to bring back
+        if not tel.in_air:  # still on the ground (e.g. takeoff refused): nothing to bring back
+            if tel.armed:
+                await self._try("disarm", self.vehicle.disarm)
+            return
         if reason != "low_battery":
             await self._try("hold", self.vehicle.hold)
             await self.clock.sleep(self.cfg.safety.hold_before_rtl_s)

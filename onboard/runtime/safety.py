@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from onboard.clock import Clock
 from onboard.config import SafetyConfig
 from onboard.core.grid import GeoGrid
-from onboard.vehicle.base import GeoPoint, Vehicle
+from onboard.vehicle.base import GeoPoint, Vehicle, VehicleLinkLost, VehicleModeTakeover
 
 WATCH_PERIOD_S = 0.5  # clock seconds between telemetry samples
 
@@ -83,6 +83,13 @@ class TelemetryWatch:
     def sample(self) -> None:
         now = self.clock.now()  # read first: live telemetry is then never older than 0 s, even if
         tel = self.vehicle.telemetry()  # this thread waited for the GIL in between (big speed-ups)
+        fault = self.vehicle.fault  # sticky vehicle-side verdicts come first: they stop all commanding
+        if isinstance(fault, VehicleModeTakeover):
+            self.trip("mode_takeover", str(fault))
+            return
+        if isinstance(fault, VehicleLinkLost):
+            self.trip("link_lost", str(fault))
+            return
         if not tel.connected:
             self.trip("link_lost", "vehicle reports no connection")
             return

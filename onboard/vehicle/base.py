@@ -64,6 +64,10 @@ class Vehicle(ABC):
     async def arm(self) -> None: ...
 
     @abstractmethod
+    async def disarm(self) -> None:
+        """Disarm (only valid on the ground)."""
+
+    @abstractmethod
     async def takeoff(self, altitude_m: float) -> None:
         """Take off and climb to `altitude_m` above home; returns once there (or raises)."""
 
@@ -83,6 +87,12 @@ class Vehicle(ABC):
     @abstractmethod
     def telemetry(self) -> Telemetry:
         """The latest telemetry snapshot (cheap, never blocks)."""
+
+    @property
+    def fault(self) -> VehicleError | None:
+        """A sticky fault that stopped this vehicle from taking commands (link lost, mode
+        takeover), or None. Vehicles that cannot lose control this way never report one."""
+        return None
 
     async def upload_geofence(self, polygon: list[tuple[float, float]]) -> None:  # noqa: B027
         """Upload an inclusion geofence (lat, lon vertices). Vehicles without one ignore it."""

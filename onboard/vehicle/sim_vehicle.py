@@ -87,6 +87,12 @@ class SimVehicle(Vehicle):
             raise VehicleError("sim vehicle: arming refused, battery empty")
         self._armed = True
 
+    async def disarm(self) -> None:
+        self._command("disarm")
+        if self._alt > 0.1:
+            raise VehicleError("sim vehicle: disarm refused, in the air")
+        self._armed = False
+
     async def takeoff(self, altitude_m: float) -> None:
         self._command(f"takeoff {altitude_m:.1f}")
         if not self._armed:
