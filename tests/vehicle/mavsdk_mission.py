@@ -64,7 +64,7 @@ def mission_dict(tmp_path: Path, **overrides) -> dict:
 
 
 def prepare(tmp_path: Path, sitl_factory, sitl_kwargs: dict | None = None, vehicle_kwargs: dict | None = None,
-            **overrides) -> Flight:  # fmt: skip
+            speedup: float = SPEEDUP, **overrides) -> Flight:  # fmt: skip
     """The mission's real parts with MavsdkVehicle and a started sitl-lite whose home is the start cell."""
     cfg = parse_mission(mission_dict(tmp_path, **overrides), "mission.yaml", tmp_path)
     port = free_udp_port()

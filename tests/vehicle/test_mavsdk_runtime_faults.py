@@ -2,8 +2,8 @@
 bundle, real TTA) flies MavsdkVehicle (real mavsdk) against sitl-lite on 127.0.0.1 while the vehicle
 misbehaves at run time. What is checked on the wire comes from sitl-lite's own command log.
 
-Tests marked xfail(strict=True) pin runtime (onboard/runtime) behaviour that is wrong today; each
-reason names the function and the fix. They turn into failures (XPASS) once the runtime is fixed.
+Some flights are shared (module fixtures) by two tests: what MavsdkVehicle guarantees on the wire,
+and how the runtime reacts and reports.
 """
 
 from __future__ import annotations
@@ -76,19 +76,48 @@ def test_heartbeats_stop_mid_mission_runtime_stops_commanding_and_reports(tmp_pa
 
     async def fault():
         seen["stopped"] = await at_step(f, 3, f.sitl.stop_heartbeats)
-        seen["reported"] = await when(f, lambda: f.runner.watch.tripped.is_set())
+        seen["reported"] = await when(f, lambda: f.runner.end_reason is not None)
 
     summary = fly(f, fault())
     assert summary["end_reason"] == "link_lost" and 3 <= summary["steps"] < 40, summary
-    assert "no connection" in summary["end_detail"]
+    # the telemetry watch or the next goto, whichever notices first
+    assert "no connection" in summary["end_detail"] or "no heartbeat" in summary["end_detail"]
     assert seen["reported"] is not None and seen["reported"] - seen["stopped"] < 6.0  # MAVSDK: 3 s timeout
     assert commands_after(f.sitl, seen["reported"]) == []  # nothing sent once the link was declared lost
     ev = f.events()
-    i = next(i for i, e in enumerate(ev) if e["event"] == "safety")
+    i = next(i for i, e in enumerate(ev) if e["event"] == "safety_reaction")
     assert ev[i]["reason"] == "link_lost" and "step" not in [e["event"] for e in ev[i:]]
     assert any(e["event"] == "rtl_not_delivered" for e in ev)  # reported, PX4's failsafe is in charge
     assert isinstance(f.vehicle.fault, VehicleLinkLost)
     hovering_at_a_cell(f)
+    assert_clean_end(f, summary)
+
+
+def test_heartbeats_back_after_loss_runtime_brings_the_vehicle_home(tmp_path, sitl_factory):
+    """The runtime keeps re-sending RTL while the link is down; MavsdkVehicle lets it through once
+    heartbeats are back (for link_settle_s) and PX4 is still in the mode we commanded."""
+    f = prepare(tmp_path, sitl_factory, budget=40, speedup=10.0)  # RTL re-sent for 60 clock s = 6 wall s
+    seen = {}
+
+    async def fault():
+        seen["stopped"] = await at_step(f, 3, f.sitl.stop_heartbeats)
+        seen["reported"] = await when(f, lambda: f.runner.end_reason is not None)
+        await asyncio.sleep(0.5)
+        seen["quiet"] = commands_after(f.sitl, seen["reported"])
+        seen["state"] = f.sitl.state()
+        f.sitl.stop_heartbeats(False)
+        seen["resumed"] = time.monotonic()
+
+    summary = fly(f, fault())
+    assert summary["end_reason"] == "link_lost"
+    assert seen["quiet"] == [] and seen["state"].mode == "HOLD" and seen["state"].in_air
+    assert commands_after(f.sitl, seen["resumed"]) == [SET_MODE]  # RTL; no goto, no hold
+    kinds = f.kinds()
+    assert "rtl_not_delivered" not in kinds
+    assert kinds.index("safety_reaction") < kinds.index("return_to_launch") < kinds.index("landed")
+    st = f.sitl.state()
+    assert not st.armed and not st.in_air
+    assert f.parts.grid.distance_m((st.lat, st.lon), st.home[:2]) < 1.0
     assert_clean_end(f, summary)
 
 
@@ -129,7 +158,7 @@ def test_battery_below_reserve_mid_mission_returns_to_launch(tmp_path, sitl_fact
     assert_clean_end(f, summary)
 
 
-# ----- one flight, two tests: what works today, and what the runtime still gets wrong -----
+# ----- one flight, two tests: the vehicle side and the runtime side -----
 
 
 @pytest.fixture(scope="module")
@@ -168,16 +197,9 @@ def test_refused_takeoff_clear_error_no_crash_nothing_lost(refused_takeoff):
     assert_clean_end(f, summary)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="runtime bug: MissionRunner._react (onboard/runtime/mission.py) only skips the return for a "
-    "vehicle that is on the ground AND disarmed; after a refused takeoff the vehicle is armed on the "
-    "ground, so the runtime sends HOLD, then retries RTL (denied) for RTL_RETRY_FOR_S and logs "
-    "'rtl_not_delivered: vehicle unreachable', leaving it armed. Fix: `if not tel.in_air:` disarm if "
-    "armed (best effort) and return.",
-)
 def test_refused_takeoff_ground_reaction_is_disarm_not_rtl(refused_takeoff):
-    f, summary, wall_s = refused_takeoff
+    """Armed on the ground after the refusal: the runtime disarms, and sends no hold / RTL."""
+    f, summary, _ = refused_takeoff
     kinds = f.kinds()
     assert "rtl_not_delivered" not in kinds and "command_failed" not in kinds
     takeoff_t = max(t for t, cmd, _ in f.sitl.commands() if cmd == mav.MAV_CMD_NAV_TAKEOFF)
@@ -214,16 +236,8 @@ def test_mode_switch_by_pilot_runtime_stops_commanding(pilot_takeover):
     assert_clean_end(f, summary)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="runtime bug: TelemetryWatch.sample (onboard/runtime/safety.py) never looks at the vehicle's "
-    "fault, so a pilot/failsafe mode switch is noticed only when the leg times out (end_reason "
-    "arrival_timeout), and MissionRunner._react then tries HOLD and RTL for RTL_RETRY_FOR_S. Fix: trip "
-    "'mode_takeover' when vehicle.fault is a VehicleModeTakeover (and 'link_lost' for VehicleLinkLost); "
-    "_command maps VehicleModeTakeover to MissionAbort('mode_takeover'); _react logs 'yielded' and returns "
-    "without hold/RTL for that reason.",
-)
 def test_mode_switch_by_pilot_runtime_yields_and_reports_promptly(pilot_takeover):
+    """The runtime trips on the vehicle's takeover fault within the leg and yields: no hold, no RTL."""
     f, summary, seen = pilot_takeover
     assert summary["end_reason"] == "mode_takeover" and "POSCTL" in summary["end_detail"]
     ev = f.events()
