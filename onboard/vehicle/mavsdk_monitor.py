@@ -44,6 +44,7 @@ class FaultMonitor:
         self._expected_at_loss: frozenset[str] = frozenset()
         self._regained = False  # link back after a loss: safety commands allowed, modes watched again
         self._connected_since = time.monotonic()
+        self._was_connected = True  # connect() starts connected (first_autopilot saw a heartbeat)
 
     # ----- expectations -----
     def expect(self, modes: set[str]) -> None:
@@ -59,8 +60,9 @@ class FaultMonitor:
         elif kind == "armed" and not telem.armed:
             self.expected = None  # on the ground PX4 may show any mode
         elif kind == "connection":
-            if telem.connected:
+            if telem.connected and not self._was_connected:
                 self._connected_since = time.monotonic()
+            self._was_connected = telem.connected
             self.check_link()
 
     # ----- checks -----
