@@ -91,6 +91,13 @@ def fly(flight: Flight, *concurrent) -> dict:
     return asyncio.run(main())
 
 
+def adapter_threads() -> list[str]:
+    """Python threads of the MAVSDK adapter still alive (its watchdog, its executor)."""
+    import threading
+
+    return [t.name for t in threading.enumerate() if t.name.startswith(("vehicle-watchdog", "mavsdk"))]
+
+
 async def at_step(flight: Flight, step: int, fault) -> float:
     """Once the mission has taken `step` steps run `fault()`; returns the wall time it ran."""
     import time

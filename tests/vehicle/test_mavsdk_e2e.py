@@ -10,7 +10,7 @@ import pytest
 from onboard.core.episode import EpisodeState
 from onboard.runtime.outputs import write_outputs
 from tests.vehicle.conftest import udp_port_is_free
-from tests.vehicle.mavsdk_mission import fly, prepare
+from tests.vehicle.mavsdk_mission import adapter_threads, fly, prepare
 
 pytestmark = [pytest.mark.mavlink, pytest.mark.timeout(120)]
 
@@ -82,7 +82,7 @@ def test_mission_with_real_tta_through_mavsdk_against_sitl_lite(tmp_path, sitl_f
     assert f.vehicle.fault is None
     paths = write_outputs(r, summary)  # the usual outputs from a MAVLink flight
     assert all(p.stat().st_size > 0 for p in paths.values())
-    assert udp_port_is_free(f.port)  # MAVSDK released its socket
+    assert udp_port_is_free(f.port) and adapter_threads() == []  # MAVSDK's socket, watchdog, executor
 
 
 def _geo(p):

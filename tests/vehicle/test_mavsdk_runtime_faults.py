@@ -18,7 +18,7 @@ from onboard.runtime.outputs import write_outputs
 from onboard.vehicle.base import VehicleLinkLost, VehicleModeTakeover
 from onboard.vehicle.sitl_lite import SitlLite
 from tests.vehicle.conftest import free_udp_port, udp_port_is_free
-from tests.vehicle.mavsdk_mission import at_step, fly, prepare
+from tests.vehicle.mavsdk_mission import adapter_threads, at_step, fly, prepare
 
 pytestmark = [pytest.mark.mavlink, pytest.mark.timeout(90)]
 
@@ -52,7 +52,7 @@ def assert_clean_end(f, summary: dict) -> None:
     written = paths.values() if f.runner.counts else (paths["summary"], paths["events"])  # no map: no frames
     assert all(p.stat().st_size > 0 for p in written)
     assert udp_port_is_free(f.port), "MAVSDK kept the vehicle's UDP port"
-    assert f.vehicle._mavsdk is None and f.vehicle._tasks == []
+    assert f.vehicle._mavsdk is None and f.vehicle._tasks == [] and adapter_threads() == []
 
 
 def hovering_at_a_cell(f) -> None:
