@@ -17,15 +17,7 @@ from onboard.vision.preprocess import preprocess_rgb
 
 transformers = pytest.importorskip("transformers")
 
-TINY = dict(
-    image_size=56,
-    patch_size=14,
-    hidden_size=32,
-    intermediate_size=64,
-    num_hidden_layers=3,
-    num_attention_heads=4,
-    projection_dim=16,
-)
+from tests.vision.hf_reference import TINY  # noqa: E402  (after the importorskip)
 
 
 @pytest.fixture(scope="module")

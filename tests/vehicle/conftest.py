@@ -38,9 +38,8 @@ def udp_port_is_free(port: int) -> bool:
     return True
 
 
-@pytest.fixture
-def sitl_factory():
-    """start(**kwargs) -> a running SitlLite on a free port (its .target_port); all are stopped after the test."""
+def sitl_starter() -> tuple[list[SitlLite], object]:
+    """(started list, start(**kwargs) -> a running SitlLite on a free port); the caller stops them."""
     started: list[SitlLite] = []
 
     def start(**kwargs) -> SitlLite:
@@ -49,6 +48,13 @@ def sitl_factory():
         started.append(sitl)
         return sitl
 
+    return started, start
+
+
+@pytest.fixture
+def sitl_factory():
+    """start(**kwargs) -> a running SitlLite on a free port (its .target_port); all are stopped after the test."""
+    started, start = sitl_starter()
     yield start
     for sitl in started:
         sitl.stop()

@@ -16,8 +16,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from onboard.runtime.outputs import write_outputs
 from onboard.vehicle.base import VehicleLinkLost, VehicleModeTakeover
-from onboard.vehicle.sitl_lite import SitlLite
-from tests.vehicle.conftest import free_udp_port, udp_port_is_free
+from tests.vehicle.conftest import sitl_starter, udp_port_is_free
 from tests.vehicle.mavsdk_mission import adapter_threads, at_step, fly, prepare
 
 pytestmark = [pytest.mark.mavlink, pytest.mark.timeout(90)]
@@ -164,14 +163,7 @@ def test_battery_below_reserve_mid_mission_returns_to_launch(tmp_path, sitl_fact
 @pytest.fixture(scope="module")
 def module_sitl():
     """A sitl_factory for module-scoped flights (each vehicle stopped at module end)."""
-    started: list[SitlLite] = []
-
-    def start(**kwargs) -> SitlLite:
-        kwargs.setdefault("target_port", free_udp_port())
-        sitl = SitlLite(**kwargs).start()
-        started.append(sitl)
-        return sitl
-
+    started, start = sitl_starter()
     yield start
     for sitl in started:
         sitl.stop()
