@@ -12,195 +12,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from onboard.config_yaml import ConfigError, _read_yaml, _Section
+from onboard.device_profile import (  # noqa: F401  (re-exported: the config API in one place)
+    BUDGET_KEYS,
+    DEFAULT_PROFILE,
+    EXECUTION_PROVIDERS,
+    PROFILES_DIR,
+    DeviceProfile,
+    TTAProfile,
+    load_profile,
+)
 
-from onboard.errors import UserError
-
-PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
-DEFAULT_PROFILE = "cpu-default"
-EXECUTION_PROVIDERS = ("CPUExecutionProvider", "CUDAExecutionProvider", "TensorrtExecutionProvider")
 PLANNER_NAMES = ("lawnmower", "is", "greedy")
 QUERY_KINDS = ("embedding", "name", "image", "text", "sound")  # name: an embedding stored in the bundle
 SYNTHAVS_SPLITS = ("in", "out", "train")
-
-
-class ConfigError(UserError):
-    """A config file is malformed: one line naming the file and the field."""
-
-
-class _Section:
-    """Reads one mapping from a config file and reports errors as `file: dotted.key: reason`."""
-
-    def __init__(self, data: Any, where: str, prefix: str = "") -> None:
-        self.where, self.prefix = where, prefix
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            key = prefix.rstrip(".") or "(top level)"
-            raise ConfigError(f"{where}: {key}: must be a mapping, got {type(data).__name__}")
-        self.data = data
-        self.used: set[str] = set()
-
-    def error(self, key: str, reason: str) -> ConfigError:
-        return ConfigError(f"{self.where}: {self.prefix}{key}: {reason}")
-
-    def _get(self, key: str, default: Any, required: bool) -> Any:
-        self.used.add(key)
-        if key not in self.data or self.data[key] is None:
-            if required:
-                raise self.error(key, "is required")
-            return default
-        return self.data[key]
-
-    def sub(self, key: str) -> _Section:
-        return _Section(self._get(key, {}, False), self.where, f"{self.prefix}{key}.")
-
-    def has(self, key: str) -> bool:
-        return self.data.get(key) is not None
-
-    def num(self, key: str, default: float | None = None, *, lo: float | None = None, hi: float | None = None,
-            lo_open: bool = False, required: bool = False) -> float | None:  # fmt: skip
-        v = self._get(key, default, required)
-        if v is None:
-            return None
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.error(key, f"must be a finite number, got {v!r}")
-        if lo is not None and (v <= lo if lo_open else v < lo):
-            raise self.error(key, f"must be {'>' if lo_open else '>='} {lo}, got {v!r}")
-        if hi is not None and v > hi:
-            raise self.error(key, f"must be <= {hi}, got {v!r}")
-        return float(v)
-
-    def pos_int(self, key: str, default: int | None = None, required: bool = False) -> int | None:
-        v = self._get(key, default, required)
-        if v is None:
-            return None
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            raise self.error(key, f"must be a positive integer, got {v!r}")
-        return v
-
-    def boolean(self, key: str, default: bool) -> bool:
-        v = self._get(key, default, False)
-        if not isinstance(v, bool):
-            raise self.error(key, f"must be true or false, got {v!r}")
-        return v
-
-    def text(self, key: str, default: str | None = None, *, choices: tuple[str, ...] | None = None,
-             required: bool = False) -> str | None:  # fmt: skip
-        v = self._get(key, default, required)
-        if v is None:
-            return None
-        if not isinstance(v, str) or not v:
-            raise self.error(key, f"must be a non-empty string, got {v!r}")
-        if choices is not None and v not in choices:
-            raise self.error(key, f"must be one of {', '.join(choices)}, got {v!r}")
-        return v
-
-    def path(self, key: str, base: Path, *, must_exist: bool = True, required: bool = False) -> Path | None:
-        v = self.text(key, required=required)
-        if v is None:
-            return None
-        p = Path(v).expanduser()
-        p = p if p.is_absolute() else (base / p)
-        if must_exist and not p.exists():
-            raise self.error(key, f"file not found: {p}")
-        return p.resolve() if must_exist else p
-
-    def check_unknown(self) -> None:
-        extra = sorted(set(map(str, self.data)) - self.used)
-        if extra:
-            raise self.error(extra[0], "unknown key (check the spelling)")
-
-
-def _read_yaml(path: Path) -> Any:
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise ConfigError(f"{path.name}: invalid YAML{at}: {problem}") from None
-
-
-# --------------------------------------------------------------------------------------------
-# Device profiles
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class TTAProfile:
-    period_steps: int = 20  # reference trigger: every 20 steps, or after a positive
-    deadline_s: float = 5.0  # real (wall) seconds an update may take before it is dropped
-    scope: str = "head"  # which parameters are adapted: "head" (last blocks) or "full"
-
-
-@dataclass(frozen=True)
-class DeviceProfile:
-    name: str
-    execution_provider: str = "CPUExecutionProvider"
-    precision: str = "fp32"
-    threads: int = 2
-    tta: TTAProfile = field(default_factory=TTAProfile)
-    expected_latency_s: dict[str, float] = field(default_factory=dict)
-    latency_source: str = ""
-    path: Path | None = None
-    # Added for `searchtta profile` (docs/profiles.md); optional, so older profiles still load.
-    description: str = ""
-    latency_notes: dict[str, str] = field(default_factory=dict)  # per-figure source: published/estimated
-    budgets: dict[str, float] = field(default_factory=dict)  # BUDGET_KEYS -> limit checked by the profiler
-
-
-# Limits `searchtta profile` checks: *_s and *_mb are maxima, min_speedup_vs_reference a minimum.
-BUDGET_KEYS = ("first_map_s", "tta_update_s", "kmeans_s", "planner_step_s", "peak_rss_mb",
-               "min_speedup_vs_reference")  # fmt: skip
-
-
-def load_profile(name_or_path: str | Path) -> DeviceProfile:
-    """A profile by name (profiles/<name>.yaml) or by file path."""
-    p = Path(name_or_path)
-    if p.suffix not in (".yaml", ".yml"):
-        p = PROFILES_DIR / f"{name_or_path}.yaml"
-        if not p.exists():
-            known = ", ".join(sorted(q.stem for q in PROFILES_DIR.glob("*.yaml"))) or "none"
-            raise ConfigError(f"unknown device profile {name_or_path!r} (known: {known})")
-    s = _Section(_read_yaml(p), p.name)
-    t = s.sub("tta")
-    tta = TTAProfile(
-        period_steps=t.pos_int("period_steps", 20),
-        deadline_s=t.num("deadline_s", 5.0, lo=0.0, lo_open=True),
-        scope=t.text("scope", "head", choices=("head", "last-k", "full")),
-    )
-    t.check_unknown()
-    lat = s.sub("expected_latency_s")
-    latencies = {str(k): lat.num(str(k), lo=0.0) for k in lat.data}
-    profile = DeviceProfile(
-        name=s.text("name", required=True),
-        execution_provider=s.text("execution_provider", "CPUExecutionProvider", choices=EXECUTION_PROVIDERS),
-        precision=s.text("precision", "fp32", choices=("fp32", "fp16", "int8")),
-        threads=s.pos_int("threads", 2),
-        tta=tta,
-        expected_latency_s=latencies,
-        latency_source=s.text("latency_source") or "",
-        path=p,
-        description=s.text("description") or "",
-        latency_notes=_latency_notes(s.sub("latency_notes")),
-        budgets=_budgets(s.sub("budgets")),
-    )
-    s.check_unknown()
-    return profile
-
-
-def _latency_notes(n: _Section) -> dict[str, str]:
-    return {str(k): n.text(str(k), required=True) for k in n.data}
-
-
-def _budgets(b: _Section) -> dict[str, float]:
-    for k in b.data:
-        if k not in BUDGET_KEYS:
-            raise b.error(str(k), f"unknown budget (known: {', '.join(BUDGET_KEYS)})")
-    return {str(k): b.num(str(k), required=True, lo=0.0, lo_open=True) for k in b.data}
 
 
 # --------------------------------------------------------------------------------------------
