@@ -162,10 +162,7 @@ def run_query_sound(args: argparse.Namespace) -> int:
             f"{p['seconds']:>5.1f} s clip: cosine {p['cosine']:.7f}, max |diff| {p['max_abs_diff']:.2e}"
         )
     console.print(f"query bundle: {result.bundle_dir}")
-    if args.json:
-        Path(args.json).write_text(
-            json.dumps({"bundle": str(result.bundle_dir), "parity": result.parity}, indent=2)
-        )
+    _write_query_parity(args, result)
     return 0
 
 
@@ -198,10 +195,7 @@ def run_query_bioclip(args: argparse.Namespace) -> int:
     for p in result.parity:
         console.print(f"{p['tower']:>5} {p['input'][:48]:<48} cosine {p['cosine']:.7f}")
     console.print(f"query bundle: {result.bundle_dir}")
-    if args.json:
-        Path(args.json).write_text(
-            json.dumps({"bundle": str(result.bundle_dir), "parity": result.parity}, indent=2)
-        )
+    _write_query_parity(args, result)
     return 0
 
 
@@ -222,6 +216,23 @@ def run_query_embed(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_output_args(parser: argparse.ArgumentParser, what: str) -> None:
+    """OUT, --name, --overwrite, --json: shared by every sub-command that writes a bundle."""
+    parser.add_argument("out", help=f"{what} to create (must be empty unless --overwrite)")
+    parser.add_argument(
+        "--name", default=None, help="bundle name in the manifest (default: OUT's folder name)"
+    )
+    parser.add_argument("--overwrite", action="store_true", help="replace the contents of a non-empty OUT")
+    parser.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
+
+
+def _write_query_parity(args: argparse.Namespace, result) -> None:
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps({"bundle": str(result.bundle_dir), "parity": result.parity}, indent=2)
+        )
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "export",
@@ -236,7 +247,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sat.add_argument("source", help="HF model directory or .safetensors file (see SOURCE formats above)")
-    sat.add_argument("out", help="bundle directory to create (must be empty unless --overwrite)")
+    _add_output_args(sat, "bundle directory")
     sat.add_argument(
         "--split-block",
         type=int,
@@ -244,7 +255,6 @@ def register(subparsers) -> None:
         metavar="K",
         help="first block of the adapted head (default: last block, K = layers - 1)",
     )
-    sat.add_argument("--name", default=None, help="bundle name in the manifest (default: OUT's folder name)")
     sat.add_argument("--description", default="", help="free-text description stored in the manifest")
     sat.add_argument(
         "--no-int8", action="store_true", help="skip the int8 (dynamic quantisation, CPU) variant"
@@ -267,8 +277,6 @@ def register(subparsers) -> None:
         "--parity-count", type=int, default=4, help="synthetic parity images if no --parity-images (4)"
     )
     sat.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
-    sat.add_argument("--overwrite", action="store_true", help="replace the contents of a non-empty OUT")
-    sat.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
     sat.set_defaults(func=run_satellite)
 
     ver = sub.add_parser(
@@ -287,10 +295,7 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     qs.add_argument("source", help="HF ClapModel directory (see SOURCE format above)")
-    qs.add_argument("out", help="query bundle directory to create (must be empty unless --overwrite)")
-    qs.add_argument("--name", default=None, help="bundle name in the manifest (default: OUT's folder name)")
-    qs.add_argument("--overwrite", action="store_true", help="replace the contents of a non-empty OUT")
-    qs.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
+    _add_output_args(qs, "query bundle directory")
     qs.set_defaults(func=run_query_sound)
 
     qb = sub.add_parser(
@@ -300,13 +305,10 @@ def register(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     qb.add_argument("source", help="open_clip directory or weights file (see SOURCE formats above)")
-    qb.add_argument("out", help="query bundle directory to create (must be empty unless --overwrite)")
+    _add_output_args(qb, "query bundle directory")
     qb.add_argument(
         "--vocab", default=None, metavar="FILE", help="bpe_simple_vocab_16e6.txt(.gz) (default: open_clip's)"
     )
-    qb.add_argument("--name", default=None, help="bundle name in the manifest (default: OUT's folder name)")
-    qb.add_argument("--overwrite", action="store_true", help="replace the contents of a non-empty OUT")
-    qb.add_argument("--json", default=None, metavar="PATH", help="write the parity results as JSON")
     qb.set_defaults(func=run_query_bioclip)
 
     qe = sub.add_parser(

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from onboard.core.grid import FRAME_PX, GRID_N, nearest_cell
-from onboard.core.scoremap_gt import minmax
+from onboard.core.scoremap import min_max_normalise
 from onboard.errors import UserError
 
 TARGET_VALUE = 208  # target squares drawn into the GT maps
@@ -141,4 +141,4 @@ def load_gt_map(path: str, n: int = GRID_N) -> tuple[np.ndarray, np.ndarray]:
             vals = score[ring & (ring_labels == k)]
             score[labels == k] = float(np.median(vals)) if vals.size else 0.0
     small = cv2.resize(score, (n, n), interpolation=cv2.INTER_AREA)
-    return minmax(small), targets
+    return min_max_normalise(small), targets

@@ -86,12 +86,9 @@ _OPTS: BenchOptions | None = None
 def _init_worker(opts: BenchOptions) -> None:
     global _OPTS
     _OPTS = opts
-    try:
-        import torch
+    import torch  # one thread per worker process: the pool already uses every core
 
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    torch.set_num_threads(1)
 
 
 def _work(ep) -> tuple[int, EpisodeMetrics]:

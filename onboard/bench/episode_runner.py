@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from onboard.core.episode import Cell, EpisodeState
-from onboard.core.grid import BORDER_PX
+from onboard.core.grid import BORDER_PX, GRID_N
 from onboard.core.metrics import EpisodeMetrics, episode_metrics, rmse
 from onboard.planners.base import Planner
 
@@ -30,7 +30,7 @@ def run_episode(
     gt_map: np.ndarray | None = None,
     border_px: int = BORDER_PX,
 ) -> tuple[EpisodeMetrics, EpisodeState]:
-    start = planner.start_cell(start, score_map.shape[0] if score_map is not None else 24)
+    start = planner.start_cell(start, score_map.shape[0] if score_map is not None else GRID_N)
     state = EpisodeState(
         targets=targets, start=start, budget=budget, connectivity=planner.connectivity, border_px=border_px
     )

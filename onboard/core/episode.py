@@ -58,6 +58,8 @@ class EpisodeState:
             for cell in observing_cells(row, col, self.n, border=self.border_px):
                 self._seen_by.setdefault(cell, []).append(t)
         self.trajectory = [tuple(self.start)]
+        self._counts = np.zeros((self.n, self.n), dtype=np.int32)
+        self._counts[tuple(self.start)] += 1
         self.new_per_step = [self._observe(tuple(self.start))]
 
     # ---------------------------------------------------------------------------------------
@@ -91,6 +93,7 @@ class EpisodeState:
         if not self.in_grid(cell):
             raise ValueError(f"{cell} outside the {self.n}x{self.n} grid")
         self.trajectory.append(cell)
+        self._counts[cell] += 1
         new = self._observe(cell)
         self.new_per_step.append(new)
         return new
@@ -102,10 +105,7 @@ class EpisodeState:
 
     # ---------------------------------------------------------------------------------------
     def visit_counts(self) -> np.ndarray:
-        counts = np.zeros((self.n, self.n), dtype=np.int32)
-        for r, c in self.trajectory:
-            counts[r, c] += 1
-        return counts
+        return self._counts.copy()
 
     def found_cumulative(self) -> np.ndarray:
         return np.cumsum(self.new_per_step)

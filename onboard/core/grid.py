@@ -9,7 +9,7 @@ Geodesy goes through pyproj (no hand-written formulas).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from pyproj import Geod, Transformer
@@ -20,6 +20,7 @@ SENSOR_HALF_PX = 11  # window rows [y-11, y+11) x cols [x-11, x+11): 22x22 px
 BORDER_PX = 2  # the outer 2-px frame border is obstacle: never observed
 
 
+@lru_cache(maxsize=16)
 def cell_centres_px(n: int = GRID_N, frame_px: int = FRAME_PX) -> np.ndarray:
     """Cell-centre pixel coordinate on one axis, exactly the reference's values.
 
@@ -28,7 +29,9 @@ def cell_centres_px(n: int = GRID_N, frame_px: int = FRAME_PX) -> np.ndarray:
     linspace(half, frame_px - half) would give 139 instead of 138 at index 6 and 501 at the end.
     """
     half = 0.5 * frame_px / n
-    return np.round(np.linspace(half, (frame_px - 1) - half, n)).astype(np.int64)
+    centres = np.round(np.linspace(half, (frame_px - 1) - half, n)).astype(np.int64)
+    centres.flags.writeable = False  # cached and shared: read-only
+    return centres
 
 
 CELL_CENTRES = cell_centres_px()
