@@ -158,7 +158,7 @@ def export_bioclip(source, out_dir, *, vocab=None, name: str | None = None, over
         out_dir, name=name or out_dir.name, kind="image+text", embedding_dim=cfg.embed_dim, files=files,
         preprocessing={"resize": RESIZE * cfg.image_size // CROP, "crop": cfg.image_size, "mean": "imagenet",
                        "context_length": cfg.context_length, "text": "raw taxonomy string, no prompt template"},
-        parity={"min_cosine": worst, "reference": "torch (export.bioclip_model); open_clip itself not importable"},
+        parity={"min_cosine": worst, "reference": "torch (export.bioclip_model; matches open_clip ViT-B-16, see tests)"},
         source={"format": "open_clip", "path": str(Path(source).resolve()), "config": cfg.to_dict()},
     )  # fmt: skip
     load_query_bundle(out_dir)

@@ -41,8 +41,8 @@ def register(sub) -> None:
     p = sub.add_parser(
         "bench",
         help="run a benchmark suite (AVS-Bench, ground-truth maps, SynthAVS)",
-        description="Run a benchmark suite and report found %%, bottom 5%%/2%%, steps to first "
-        "target, explored %% and RMSE.",
+        description="Run a benchmark suite and report found %, bottom 5%/2%, steps to first "
+        "target, explored % and RMSE.",
         epilog=HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
