@@ -1,6 +1,6 @@
 """Train the compact default satellite encoder on SynthAVS (in-domain species only).
 
-    python -m export.train_compact --out build/compact --minutes 18 --seed 0
+    python -m export.train_compact --out build/compact --minutes 24 --seed 0
 
 The model is the project's pure-torch CLIP ViT (`onboard.vision.vit`) in a small
 configuration with the Search-TTA I/O contract: 336 px input, patch 14 -> 24x24 patches,
@@ -46,12 +46,16 @@ POSITIVE_MIN = 0.3  # a (tile, species) or patch counts as labelled when its bes
 
 
 def compact_config() -> ClipVisionConfig:
-    """The shipped compact encoder: width 128, 4 blocks, 4 heads (about 1.0 M parameters)."""
+    """The shipped compact encoder: width 128, 8 blocks, 4 heads (about 1.8 M parameters).
+
+    Eight blocks so the adapted head (the last block + projection) is a small part of the
+    encoder: a head-scope TTA update is then > 10x cheaper than a whole-encoder update.
+    """
     return ClipVisionConfig(
         image_size=336,
         patch_size=14,
         hidden_size=128,
-        num_hidden_layers=4,
+        num_hidden_layers=8,
         num_attention_heads=4,
         intermediate_size=512,
         projection_dim=512,
@@ -61,7 +65,7 @@ def compact_config() -> ClipVisionConfig:
 
 @dataclass(frozen=True)
 class TrainSettings:
-    minutes: float = 18.0
+    minutes: float = 24.0
     seed: int = 0
     batch_size: int = 8
     pool_size: int = 800
@@ -204,7 +208,7 @@ def _parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("--out", required=True, type=Path, help="output directory for the bundle and training log")
-    p.add_argument("--minutes", type=float, default=18.0, help="training time budget in minutes (default 18)")
+    p.add_argument("--minutes", type=float, default=24.0, help="training time budget in minutes (default 24)")
     p.add_argument("--seed", type=int, default=0, help="seed for the training pool, init and sampling")
     p.add_argument(
         "--pool-size", type=int, default=800, help="SynthAVS train tiles to pre-generate (default 800)"

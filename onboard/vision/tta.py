@@ -33,7 +33,7 @@ SCOPES = ("head", "last-k", "full")
 # --suite synth` sweeps on the compact model (docs/tta.md). The reference value (1.0) was tuned
 # for ViT-L/14 full fine-tuning; one Adam step moves every weight by about lr, so a small model
 # adapted in a few layers needs a larger step to change its map measurably.
-DEFAULT_LR_SCALE = {"head": 100.0, "last-k": 100.0, "full": 100.0}
+DEFAULT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "full": 100.0}
 
 
 class TTAEngine:

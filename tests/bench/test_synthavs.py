@@ -130,6 +130,24 @@ def test_species_families_are_disjoint_in_habitat_combination():
         assert np.linalg.norm(s.prototype) == pytest.approx(1.0, abs=1e-5)
 
 
+def test_out_domain_queries_show_the_primary_habitat_only():
+    from onboard.bench.synthavs.species import QUERY_SECONDARY, feature_directions
+
+    dirs = feature_directions()
+    for s in species_bank():
+        shown = s.query_habitat
+        if s.family == "in":
+            assert shown == s.habitat  # in-domain observations show the whole habitat
+            continue
+        primary, *others = list(s.habitat)
+        assert others, "out-domain species live in two classes"
+        assert shown[primary] == s.habitat[primary]
+        for name in others:
+            assert shown[name] == pytest.approx(QUERY_SECONDARY * s.habitat[name])
+            k_p, k_o = CLASS_NAMES.index(primary), CLASS_NAMES.index(name)
+            assert s.prototype @ dirs[k_p] > 2.5 * (s.prototype @ dirs[k_o]) > 0  # mostly primary
+
+
 def test_observations_scatter_around_the_prototype():
     sp = family_species("out")[0]
     rng = np.random.default_rng(0)

@@ -36,8 +36,10 @@ def test_compact_bundle_verifies_and_keeps_the_contract():
 
 
 def test_compact_bundle_is_a_few_megabytes():
-    total = sum(p.stat().st_size for p in COMPACT.iterdir() if p.is_file())
-    assert total < 16 * 2**20
+    manifest = load_bundle(COMPACT).manifest
+    runtime = sum((COMPACT / f.path).stat().st_size for f in manifest.files)  # what a vehicle loads
+    full = (COMPACT / manifest.extra["full_weights"]["path"]).stat().st_size  # bench --tta-scope full only
+    assert runtime < 12 * 2**20 and full < 8 * 2**20
 
 
 def test_full_weights_match_their_recorded_hash_and_the_head():

@@ -90,7 +90,9 @@ def reference(tmp_path_factory):
     )
     from safetensors.torch import save_file
 
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(src / "open_clip_model.safetensors"))
+    save_file(
+        {k: v.contiguous() for k, v in model.state_dict().items()}, str(src / "open_clip_model.safetensors")
+    )
     vocab = open_clip.tokenizer.default_bpe()
     return model, tokenizer, src, vocab, root
 

@@ -84,3 +84,34 @@ def test_bad_inputs(encoder):
     eng = TTAEngine(encoder, QUERY, regions=REGIONS)
     with pytest.raises(ValueError):
         eng.update([], 3)
+
+
+def test_shipped_model_learns_the_habitat_the_query_missed():
+    """SynthAVS out-domain: Passer hortulanus lives in urban + cropland, its query shows the town.
+    Detections in fields and empty forest visits must raise cropland and bring the map nearer
+    the ground truth (the shipped compact model, default head scope and learning rate)."""
+    import cv2
+
+    from onboard.bench.synth_suite import default_model_dir
+    from onboard.bench.synthavs import CLASS_NAMES, generate_episode
+    from onboard.core.grid import nearest_cell
+
+    ep = generate_episode("out", 3)
+    assert ep.species.name == "Passer hortulanus"
+    enc = SatelliteEncoder(load_bundle(default_model_dir()), intra_op_threads=1)
+    enc.encode(ep.tile)
+    prior = enc.score_map(ep.query).planner
+    cells = cv2.resize(ep.landcover, (24, 24), interpolation=cv2.INTER_NEAREST)
+    crop, forest = cells == CLASS_NAMES.index("cropland"), cells == CLASS_NAMES.index("forest")
+    hits = {tuple(nearest_cell(*t)) for t in ep.targets}
+    found = [c for c in hits if crop[c]][:3]
+    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:60]
+    assert len(found) == 3
+    adapted = TTAEngine(enc, ep.query).update([(c, 0) for c in empty] + [(c, 1) for c in found], 120)
+
+    def rmse(m):
+        return float(np.sqrt(np.mean((m - ep.gt_map) ** 2)))
+
+    assert adapted[crop].mean() > prior[crop].mean() + 0.1
+    assert adapted[forest].mean() < adapted[crop].mean()
+    assert rmse(adapted) < rmse(prior) - 0.02

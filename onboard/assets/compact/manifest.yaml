@@ -8,7 +8,7 @@ model:
     image_size: 336
     patch_size: 14
     hidden_size: 128
-    num_hidden_layers: 4
+    num_hidden_layers: 8
     num_attention_heads: 4
     intermediate_size: 512
     projection_dim: 512
@@ -16,7 +16,7 @@ model:
     hidden_act: quick_gelu
     num_channels: 3
     model_type: clip_vision_model
-  split_block: 3
+  split_block: 7
   embedding_dim: 512
   logit_scale: 14.285714285714285
 preprocessing:
@@ -39,65 +39,65 @@ token_layout:
 files:
 - path: head.safetensors
   role: head_weights
-  sha256: d6693ae149c649825586e76ccec038dbd0fc70a2486371d35ec27538a09dddb4
+  sha256: f4d7fc0a8e2c490ea77383c0c65f6489d45d968984e4d94bcdc2b5e6dd44a1a2
   precision: fp32
   bytes: 1057136
 - path: trunk.onnx
   role: trunk
-  sha256: c4f81d91cffed94aacca82440967b03b386d9973a0a7c6aedb97e24f75d76aa8
+  sha256: 1d9f1b5da44b5ec8bfae4cae15aaae77c4ef9cba44c1405736d14137f32469e5
   precision: fp32
-  bytes: 3024144
+  bytes: 6253274
 - path: trunk_int8.onnx
   role: trunk
-  sha256: 910acefa1257aab0c4964ea38479eab7c6a5b1c5d41f7ac98e20a5dc804cad55
+  sha256: bd2fd300d27b1f27765552a7a7df176ea2317950a97bf56b8a761887cc9b91c2
   precision: int8
-  bytes: 1281934
+  bytes: 2187864
 - path: head.onnx
   role: head
-  sha256: 1fcb00ae63f2351122a56a08ada325409f94551b6bc1593531e49693bd5ca91c
+  sha256: a7b29b0bccefc2256f6087e50479cf0463f8074fcee579a2820e8d444200184e
   precision: fp32
-  bytes: 1070618
+  bytes: 1070622
 - path: head_int8.onnx
   role: head
-  sha256: 9056383205f92facd5568f6264fdf8c49f99b9fa2b3ffd55c04810b248fcd9b4
+  sha256: 194ec99487005dceaab3ec1eff451ea0cde290905d4dcd60429b687d6c899c85
   precision: int8
-  bytes: 295750
+  bytes: 295690
 - path: queries.safetensors
   role: query_embeddings
-  sha256: 1f7fc441177eb08ec0166904fc18ed73413d8fd2e861273c3c3e0172d356661e
+  sha256: dd746e7ae325dd1099f968e57be7dd66709c60e2d24b60f5f706b04f71bc5bcb
   precision: fp32
   bytes: 51016
 - path: parity.json
   role: parity_report
-  sha256: a26c27ce4edbb4d135cc7a804c6cf9f581dbbef8c4c55f878ee718ffb26c579f
+  sha256: ac6da3b3c0ab083249d9a909ce7065133a6651071ad290dc6da5ea10a703e004
   precision: fp32
-  bytes: 1709
+  bytes: 1707
 parity:
   trunk fp32 + head onnx-fp32:
     min_cosine: 1.0
-    score_map_rmse: 4.73e-08
+    score_map_rmse: 5.53e-08
     ok: true
   trunk fp32 + head torch-fp32:
     min_cosine: 1.0
-    score_map_rmse: 4.6e-08
+    score_map_rmse: 5.51e-08
     ok: true
   trunk int8 + head onnx-int8:
-    min_cosine: 0.999479
-    score_map_rmse: 0.00148
+    min_cosine: 0.997747
+    score_map_rmse: 0.00134
     ok: true
   trunk int8 + head torch-fp32:
-    min_cosine: 0.999548
-    score_map_rmse: 0.000749
+    min_cosine: 0.997592
+    score_map_rmse: 0.00101
     ok: true
 extra:
   trained_on: SynthAVS train split, in-domain species only (world seed 20250917)
   objective: patch-level multi-positive contrastive (temperature 0.07) + sigmoid calibration
   full_weights:
     path: full.safetensors
-    sha256: 4bb596f1d894b011de9f5fb069acdd4e3ed356dc661cf1f812bd6401b097b344
+    sha256: eb912641f0cae875df28672f11cfc5197086d05cd0e4d9689bacf4f409b51580
   training:
     settings:
-      minutes: 18.0
+      minutes: 24.0
       seed: 0
       batch_size: 8
       pool_size: 800
@@ -110,7 +110,7 @@ extra:
       image_size: 336
       patch_size: 14
       hidden_size: 128
-      num_hidden_layers: 4
+      num_hidden_layers: 8
       num_attention_heads: 4
       intermediate_size: 512
       projection_dim: 512
@@ -118,8 +118,8 @@ extra:
       hidden_act: quick_gelu
       num_channels: 3
       model_type: clip_vision_model
-    steps: 812
-    train_seconds: 1081.5
+    steps: 1573
+    train_seconds: 1440.5
     pool_size: 800
-    final_loss_mean_last_20: 7.092164301872254
-    pool_seconds: 51.5
+    final_loss_mean_last_20: 7.01839063167572
+    pool_seconds: 35.6

@@ -6,12 +6,13 @@ by `(1 - e) + e * edge_mask` when it has an edge affinity `e` - so an edge speci
 the *intersection* of its classes and the band.
 
 Query embeddings model "ground observations": a species prototype is the normalised sum of
-fixed per-feature directions (one per class and per edge, weighted like the habitat) plus a
+fixed per-feature directions (one per class and per edge, weighted like `query_habitat`) plus a
 species-specific random direction; each observation adds isotropic noise. The in-domain
-family covers single classes, some class pairs and some class x edge intersections; the
-out-domain family uses habitat combinations never seen in training (for example forest x
-shore, urban x cropland), so a model trained on the in-domain family has to compose what it
-learnt and mis-scores part of the map - which is what test-time adaptation corrects.
+family covers single classes, some class pairs and some class x edge intersections, and its
+observations show the whole habitat. The out-domain family lives in class combinations never
+seen in training, and its observations show its primary (first) class only - the other classes
+enter the query at QUERY_SECONDARY of their weight - so the map from tile + query misses part
+of the habitat, which is what test-time adaptation corrects from detections.
 
 The species bank and the feature directions come from `WORLD_SEED`, fixed for this version
 of the world (the shipped compact model is trained against it); episode seeds never change it.
@@ -43,6 +44,7 @@ class Species:
     edge_weight: float = 0.0  # 0: ignores the edge, 1: lives only in the edge band
     density: float = 8.0  # expected targets on a tile with typical habitat cover
     prototype: np.ndarray = field(default_factory=lambda: np.zeros(EMBED_DIM, np.float32), repr=False)
+    query_habitat: dict[str, float] | None = None  # what ground observations show (None: habitat)
 
     @property
     def combination(self) -> tuple[frozenset[str], str | None]:
@@ -95,15 +97,18 @@ _IN_DOMAIN = [
     ("Hirundo lapidaria", {"bare": 1.0, "urban": 0.6}, None, 0.0),
 ]
 _OUT_DOMAIN = [
-    ("Alcedo riparia", {"forest": 1.0}, "shore", 0.9),
-    ("Calidris arenaria", {"bare": 1.0}, "shore", 0.9),
-    ("Rattus litoralis", {"urban": 1.0}, "shore", 0.9),
+    ("Alcedo riparia", {"forest": 1.0, "water": 0.8}, None, 0.0),
+    ("Calidris arenaria", {"bare": 1.0, "water": 0.8}, None, 0.0),
+    ("Rattus litoralis", {"urban": 1.0, "forest": 0.9}, None, 0.0),
     ("Passer hortulanus", {"urban": 1.0, "cropland": 1.0}, None, 0.0),
-    ("Oedipoda fruticeti", {"bare": 1.0, "forest": 0.8}, None, 0.0),
-    ("Circus palustris", {"grassland": 1.0, "water": 0.6}, None, 0.0),
-    ("Pararge lucorum", {"forest": 1.0}, "forest_edge", 0.9),
-    ("Rana oryzae", {"cropland": 1.0}, "shore", 0.9),
+    ("Oedipoda fruticeti", {"bare": 1.0, "forest": 0.9}, None, 0.0),
+    ("Circus palustris", {"grassland": 1.0, "water": 0.8}, None, 0.0),
+    ("Pararge lucorum", {"grassland": 1.0, "forest": 0.9, "urban": 0.6}, None, 0.0),
+    ("Rana oryzae", {"cropland": 1.0, "water": 0.9}, None, 0.0),
 ]
+# Ground observations of an out-domain species come from its first (primary) habitat: the
+# query carries the other classes at this fraction of their weight.
+QUERY_SECONDARY = 0.2
 
 
 @lru_cache(maxsize=1)
@@ -137,8 +142,14 @@ def species_bank() -> tuple[Species, ...]:
     for family, table in (("in", _IN_DOMAIN), ("out", _OUT_DOMAIN)):
         for name, habitat, edge, edge_weight in table:
             density = float(rng.uniform(6.0, 12.0))
-            proto = _prototype(habitat, edge, edge_weight, rng)
-            bank.append(Species(len(bank), name, family, dict(habitat), edge, edge_weight, density, proto))
+            shown = dict(habitat)
+            if family == "out":
+                primary = next(iter(habitat))
+                shown = {k: (w if k == primary else QUERY_SECONDARY * w) for k, w in habitat.items()}
+            proto = _prototype(shown, edge, edge_weight, rng)
+            bank.append(
+                Species(len(bank), name, family, dict(habitat), edge, edge_weight, density, proto, shown)
+            )
     return tuple(bank)
 
 
