@@ -17,6 +17,7 @@ from pathlib import Path
 
 from onboard.bench.synthavs import WORLD_SEED, generate_episode, species_bank
 from onboard.vision.bundle import sha256_of
+from onboard.vision.tta import COMPACT_LR_SCALE, LR_SCALE_KEY
 from onboard.vision.vit import ClipVisionTransformer
 
 BUNDLE_NAME = "synthavs-compact"
@@ -44,6 +45,7 @@ def write_compact_bundle(
         "trained_on": f"SynthAVS train split, in-domain species only (world seed {WORLD_SEED})",
         "objective": "patch-level multi-positive contrastive (temperature 0.07) + sigmoid calibration",
         "full_weights": {"path": FULL_WEIGHTS, "sha256": sha256_of(full)},
+        LR_SCALE_KEY: dict(COMPACT_LR_SCALE),
         "training": {k: v for k, v in (training or {}).items() if k != "history"},
     }
     result = export_bundle(

@@ -71,7 +71,10 @@ def register(sub) -> None:
     )
     p.add_argument("--precision", default="fp32", choices=["fp32", "int8"], help="trunk precision (synth)")
     p.add_argument(
-        "--lr-scale", type=float, default=None, help="TTA learning-rate multiplier (default per scope)"
+        "--lr-scale",
+        type=float,
+        default=None,
+        help="TTA learning-rate multiplier (default: the bundle's manifest per scope, else 1 = reference)",
     )
     p.add_argument("--last-k", type=int, default=1, help="blocks adapted by --tta-scope last-k (default 1)")
     p.add_argument("--data", default=None, help="AVS-Bench folder (default: shared/data/avs-bench)")

@@ -29,11 +29,27 @@ from onboard.errors import UserError
 from onboard.vision.vit import ClipVisionTransformer, _run_head
 
 SCOPES = ("head", "last-k", "full")
-# Multipliers of the reference schedule (1e-6 -> 1e-5), chosen per scope by `searchtta bench
-# --suite synth` sweeps on the compact model (docs/tta.md). The reference value (1.0) was tuned
-# for ViT-L/14 full fine-tuning; one Adam step moves every weight by about lr, so a small model
-# adapted in a few layers needs a larger step to change its map measurably.
-DEFAULT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "full": 100.0}
+# Multipliers of the reference schedule (1e-6 -> 1e-5) belong to the model: the reference value
+# (1.0) was tuned for ViT-L/14 full fine-tuning and is the default for any bundle that does not
+# say otherwise. A bundle states its own per scope in manifest `extra.tta_lr_scale`; the compact
+# SynthAVS model ships COMPACT_LR_SCALE, chosen by `searchtta bench --suite synth` sweeps
+# (docs/tta.md): one Adam step moves every weight by about lr, so a small model adapted in one
+# block needs a larger step to change its map measurably.
+REFERENCE_LR_SCALE = 1.0
+COMPACT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "full": 100.0}
+LR_SCALE_KEY = "tta_lr_scale"
+
+
+def bundle_lr_scale(encoder, scope: str) -> float:
+    """The lr scale the encoder's bundle states for `scope` (manifest extra), else the reference."""
+    manifest = getattr(getattr(encoder, "bundle", None), "manifest", None)
+    table = (getattr(manifest, "extra", None) or {}).get(LR_SCALE_KEY) or {}
+    if not isinstance(table, dict):
+        raise UserError(f"bundle manifest extra.{LR_SCALE_KEY} must map scope -> scale, got {table!r}")
+    value = table.get(scope, REFERENCE_LR_SCALE)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise UserError(f"bundle manifest extra.{LR_SCALE_KEY}.{scope} must be a number, got {value!r}")
+    return float(value)
 
 
 class TTAEngine:
@@ -54,7 +70,7 @@ class TTAEngine:
         self.scope = scope
         self.grid = int(encoder.grid)
         self.logit_scale = float(encoder.logit_scale)
-        self.lr_scale = DEFAULT_LR_SCALE[scope] if lr_scale is None else float(lr_scale)
+        self.lr_scale = bundle_lr_scale(encoder, scope) if lr_scale is None else float(lr_scale)
         if not self.lr_scale > 0:
             raise UserError(f"TTA lr scale must be > 0, got {self.lr_scale}")
         q = np.asarray(query, dtype=np.float32).reshape(-1)

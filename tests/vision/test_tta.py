@@ -115,3 +115,21 @@ def test_shipped_model_learns_the_habitat_the_query_missed():
     assert adapted[crop].mean() > prior[crop].mean() + 0.1
     assert adapted[forest].mean() < adapted[crop].mean()
     assert rmse(adapted) < rmse(prior) - 0.02
+
+
+def test_lr_scale_comes_from_the_bundle_else_the_reference(encoder, tiny_bundle_dir):
+    from types import SimpleNamespace
+
+    from onboard.bench.synth_suite import default_model_dir
+    from onboard.vision.tta import COMPACT_LR_SCALE, REFERENCE_LR_SCALE, bundle_lr_scale
+
+    shipped = SatelliteEncoder(load_bundle(default_model_dir()), intra_op_threads=1)
+    assert {s: bundle_lr_scale(shipped, s) for s in COMPACT_LR_SCALE} == COMPACT_LR_SCALE
+    # A bundle that states nothing (an exported Search-TTA encoder) adapts at the reference lr.
+    assert TTAEngine(encoder, QUERY, regions=REGIONS).lr_scale == REFERENCE_LR_SCALE == 1.0
+    assert TTAEngine(encoder, QUERY, lr_scale=5.0, regions=REGIONS).lr_scale == 5.0
+    bad = SimpleNamespace(
+        bundle=SimpleNamespace(manifest=SimpleNamespace(extra={"tta_lr_scale": {"head": "x"}}))
+    )
+    with pytest.raises(UserError, match="tta_lr_scale.head must be a number"):
+        bundle_lr_scale(bad, "head")

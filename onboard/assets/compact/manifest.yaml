@@ -92,6 +92,10 @@ parity:
 extra:
   trained_on: SynthAVS train split, in-domain species only (world seed 20250917)
   objective: patch-level multi-positive contrastive (temperature 0.07) + sigmoid calibration
+  tta_lr_scale:
+    head: 700.0
+    last-k: 700.0
+    full: 100.0
   full_weights:
     path: full.safetensors
     sha256: eb912641f0cae875df28672f11cfc5197086d05cd0e4d9689bacf4f409b51580
