@@ -173,13 +173,29 @@ def test_parse_home():
 
 @pytest.mark.mavlink
 @pytest.mark.timeout(30)
+def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float) -> str:
+    import select
+
+    seen, deadline = "", time.monotonic() + timeout_s
+    while marker not in seen:
+        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        assert ready, f"no {marker!r} from {proc.args} within {timeout_s} s; got {seen!r}"
+        line = proc.stdout.readline()
+        assert line, f"{proc.args} exited early: {seen!r}"
+        seen += line
+    return seen
+
+
 def test_cli_runs_and_stops_cleanly_on_ctrl_c():
     cmd = [sys.executable, "-m", "onboard.cli", "sitl-lite", "--port", str(free_udp_port()), "--speedup", "3"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        time.sleep(3.0)
+        # Ctrl-C once it is up: a SIGINT during start-up imports can be swallowed by a library's
+        # bare `except:` on a loaded machine, so wait for the ready line rather than a fixed time.
+        seen = _read_until(proc, "HOLD", 60.0)  # the banner, then the first status line
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=10)
+        out, _ = proc.communicate(timeout=20)
+        out = seen + out
     finally:
         if proc.poll() is None:
             proc.kill()
