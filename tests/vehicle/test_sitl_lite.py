@@ -188,10 +188,13 @@ def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float) -> str:
 
 def test_cli_runs_and_stops_cleanly_on_ctrl_c():
     cmd = [sys.executable, "-m", "onboard.cli", "sitl-lite", "--port", str(free_udp_port()), "--speedup", "3"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # A terminal's Ctrl-C: the child gets SIGINT's default disposition even when this test runs
+    # under a non-interactive shell's background job (which starts with SIGINT ignored, and
+    # Python then never installs its KeyboardInterrupt handler).
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
-        # Ctrl-C once it is up: a SIGINT during start-up imports can be swallowed by a library's
-        # bare `except:` on a loaded machine, so wait for the ready line rather than a fixed time.
+        # Ctrl-C once it is up (banner and first status line), not after a fixed time.
         seen = _read_until(proc, "HOLD", 60.0)  # the banner, then the first status line
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
