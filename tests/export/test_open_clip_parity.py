@@ -1,4 +1,6 @@
-"""BioCLIP export against open_clip's own ViT-B-16 (random weights): loader, ONNX towers, tokenizer.
+"""BioCLIP export against open_clip's own ViT-B-16 (random weights): loader and exported bundle.
+
+(Tokenizer parity with open_clip: tests/vision/test_query_tokenizer.py.)
 
 open_clip is a test/export extra installed without its dependencies
 (`pip install --no-deps open_clip_torch ftfy`): its required torchvision cannot be installed
@@ -24,7 +26,6 @@ from export.bioclip import export_bioclip
 from export.bioclip_model import load_open_clip
 from onboard.vision.query_bundle import load_query_bundle
 from onboard.vision.query_clip import TextQueryEncoder
-from onboard.vision.query_tokenizer import ClipTokenizer
 
 TORCHVISION_MODULES = ("torchvision", "torchvision.transforms", "torchvision.transforms.functional",
                        "torchvision.ops", "torchvision.ops.misc")  # fmt: skip
@@ -113,13 +114,6 @@ def test_loader_matches_open_clip_image_and_text_towers(reference):
     assert _cos_rows(img, ref_img).min() > 0.99999 and _cos_rows(txt, ref_txt).min() > 0.99999
     torch.testing.assert_close(img, ref_img, atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(txt, ref_txt, atol=1e-4, rtol=1e-4)
-
-
-def test_tokenizer_matches_open_clip(reference):
-    _, tokenizer, _, vocab, _ = reference
-    ours = ClipTokenizer.from_vocab(vocab, 77)
-    for text in TEXTS + ("Ünïcödé  spaces\tand CAPS 123", "Corvus   corax"):
-        np.testing.assert_array_equal(ours(text), tokenizer([text])[0].numpy())
 
 
 def test_exported_text_bundle_matches_open_clip_end_to_end(reference):

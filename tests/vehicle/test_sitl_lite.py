@@ -171,8 +171,6 @@ def test_parse_home():
             parse_home(bad)
 
 
-@pytest.mark.mavlink
-@pytest.mark.timeout(30)
 def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float) -> str:
     import select
 
@@ -186,6 +184,8 @@ def _read_until(proc: subprocess.Popen, marker: str, timeout_s: float) -> str:
     return seen
 
 
+@pytest.mark.mavlink
+@pytest.mark.timeout(30)
 def test_cli_runs_and_stops_cleanly_on_ctrl_c():
     cmd = [sys.executable, "-m", "onboard.cli", "sitl-lite", "--port", str(free_udp_port()), "--speedup", "3"]
     # A terminal's Ctrl-C: the child gets SIGINT's default disposition even when this test runs
@@ -195,9 +195,9 @@ def test_cli_runs_and_stops_cleanly_on_ctrl_c():
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
         # Ctrl-C once it is up (banner and first status line), not after a fixed time.
-        seen = _read_until(proc, "HOLD", 60.0)  # the banner, then the first status line
+        seen = _read_until(proc, "HOLD", 20.0)  # the banner, then the first status line
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=20)
+        out, _ = proc.communicate(timeout=10)
         out = seen + out
     finally:
         if proc.poll() is None:

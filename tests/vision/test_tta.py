@@ -117,7 +117,7 @@ def test_shipped_model_learns_the_habitat_the_query_missed():
     assert rmse(adapted) < rmse(prior) - 0.02
 
 
-def test_lr_scale_comes_from_the_bundle_else_the_reference(encoder, tiny_bundle_dir):
+def test_lr_scale_comes_from_the_bundle_else_the_reference(encoder):
     from types import SimpleNamespace
 
     from onboard.bench.synth_suite import default_model_dir
