@@ -9,6 +9,7 @@ and how the runtime reacts and reports.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import pytest
@@ -205,7 +206,9 @@ def pilot_takeover(tmp_path_factory, module_sitl):
     seen = {}
 
     def moving() -> bool:  # mid-leg: the runtime is waiting for arrival, not about to send a goto
-        return f.runner.state.steps_taken >= 3 and f.sitl.state().speed_m_s > 4.0
+        st = f.sitl.state()
+        to_go = math.dist(st.ned_m[:2], st.target_ned_m[:2])
+        return f.runner.state.steps_taken >= 3 and st.speed_m_s > 4.0 and to_go > 40.0
 
     async def pilot():
         await when(f, moving)

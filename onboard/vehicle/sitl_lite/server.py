@@ -41,6 +41,7 @@ class SitlState:
     battery_pct: float
     home: tuple[float, float, float]
     sim_time_s: float
+    target_ned_m: tuple[float, float, float]  # where HOLD / takeoff / a reposition is heading
 
 
 class SitlLite:
@@ -188,6 +189,7 @@ class SitlLite:
                 battery_pct=m.battery_pct,
                 home=m.ned_to_global(m.home_ned),
                 sim_time_s=m.t,
+                target_ned_m=tuple(float(v) for v in m._target),
             )
 
     def fence_polygons(self) -> list[list[tuple[float, float]]]:
