@@ -24,6 +24,18 @@ BUNDLE_NAME = "synthavs-compact"
 FULL_WEIGHTS = "full.safetensors"  # the name onboard.bench.synth_suite looks for
 
 
+def _description(model: ClipVisionTransformer) -> str:
+    from export.train_compact import compact_config
+
+    if model.config == compact_config():
+        return "Compact CLIP-style satellite encoder trained on SynthAVS (embedded default)."
+    c = model.config
+    return (
+        f"CLIP-style satellite encoder trained on SynthAVS, width {c.hidden_size}, {c.num_hidden_layers} blocks, "
+        f"MLP {c.intermediate_size} (an experiment, not the embedded default; TTA lr scale tuned on the default)."
+    )
+
+
 def write_compact_bundle(
     model: ClipVisionTransformer,
     out_dir: Path,
@@ -53,7 +65,7 @@ def write_compact_bundle(
         bundle_dir,
         split_block=model.config.num_hidden_layers - 1,
         name=BUNDLE_NAME,
-        description="Compact CLIP-style satellite encoder trained on SynthAVS (embedded default).",
+        description=_description(model),
         int8=True,
         fp16=False,
         query_embeddings=queries,

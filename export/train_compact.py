@@ -45,19 +45,26 @@ from onboard.vision.vit import ClipVisionConfig, ClipVisionTransformer, init_wei
 POSITIVE_MIN = 0.3  # a (tile, species) or patch counts as labelled when its best suitability >= this
 
 
-def compact_config() -> ClipVisionConfig:
-    """The shipped compact encoder: width 128, 8 blocks, 4 heads (about 1.8 M parameters).
+def compact_config(width: int = 128, blocks: int = 8, heads: int = 4, mlp: int | None = None) -> ClipVisionConfig:
+    """The shipped compact encoder by default: width 128, 8 blocks, 4 heads (about 1.8 M parameters).
 
     Eight blocks so the adapted head (the last block + projection) is a small part of the
     encoder: a head-scope TTA update is then > 10x cheaper than a whole-encoder update.
+    Other sizes (`--width/--blocks/--heads/--mlp`) keep the same I/O contract; they are for
+    experiments such as the int8 width study in docs/profiles.md, not the embedded default.
     """
+    if width < 8 or blocks < 2 or heads < 1 or width % heads:
+        raise UserError(f"need width >= 8 divisible by heads and >= 2 blocks, got {width}/{blocks}/{heads}")
+    mlp = 4 * width if mlp is None else mlp
+    if mlp < 1:
+        raise UserError(f"--mlp must be >= 1, got {mlp}")
     return ClipVisionConfig(
         image_size=336,
         patch_size=14,
-        hidden_size=128,
-        num_hidden_layers=8,
-        num_attention_heads=4,
-        intermediate_size=512,
+        hidden_size=width,
+        num_hidden_layers=blocks,
+        num_attention_heads=heads,
+        intermediate_size=mlp,
         projection_dim=512,
         hidden_act="quick_gelu",
     )
@@ -217,6 +224,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=8, help="tiles per step (default 8)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     p.add_argument("--no-export", action="store_true", help="only save the full safetensors checkpoint")
+    arch = p.add_argument_group(
+        "architecture (default: the shipped compact encoder, width 128, 8 blocks, 4 heads, MLP 512)"
+    )
+    arch.add_argument("--width", type=int, default=128, help="transformer width (default 128)")
+    arch.add_argument("--blocks", type=int, default=8, help="transformer blocks; the head is the last one (default 8)")
+    arch.add_argument("--heads", type=int, default=4, help="attention heads, must divide the width (default 4)")
+    arch.add_argument("--mlp", type=int, default=None, help="MLP hidden size (default 4 x width)")
     return p
 
 
@@ -234,13 +248,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         if args.threads < 1:
             raise UserError(f"--threads must be >= 1, got {args.threads}")
+        config = compact_config(args.width, args.blocks, args.heads, args.mlp)
     except UserError as exc:
         print(f"train_compact: error: {exc}", file=sys.stderr)
         return 2
     torch.set_num_threads(args.threads)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    config = compact_config()
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"))
     with Progress(*columns, TimeElapsedColumn(), TimeRemainingColumn()) as bar:
         t_pool = time.perf_counter()

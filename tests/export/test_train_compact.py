@@ -91,3 +91,33 @@ def test_settings_and_cli_reject_bad_values(tmp_path, capsys):
         TrainSettings(seed=-1)
     assert main(["--out", str(tmp_path), "--minutes", "-1"]) == 2
     assert "--minutes" in capsys.readouterr().err
+
+
+def test_architecture_options_keep_the_contract_and_reject_bad_sizes(tmp_path, capsys):
+    cfg = compact_config(512, 8, 8, 2048)
+    assert (cfg.hidden_size, cfg.num_hidden_layers, cfg.num_attention_heads, cfg.intermediate_size) == (
+        512,
+        8,
+        8,
+        2048,
+    )
+    assert (cfg.image_size, cfg.patch_size, cfg.projection_dim) == (336, 14, 512)
+    assert compact_config(256).intermediate_size == 1024  # MLP defaults to 4 x width
+    assert compact_config() == compact_config(128, 8, 4, 512)  # the shipped model's defaults
+    for bad in ((100, 8, 3, None), (128, 1, 4, None), (128, 8, 4, 0)):
+        with pytest.raises(UserError):
+            compact_config(*bad)
+    assert main(["--out", str(tmp_path), "--width", "100", "--heads", "3"]) == 2
+    assert "divisible by heads" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written before the error
+
+
+def test_bundle_description_names_non_default_sizes():
+    from export.synth_bundle import _description
+    from onboard.vision.vit import ClipVisionTransformer
+
+    with torch.device("meta"):
+        default = ClipVisionTransformer(compact_config())
+        wide = ClipVisionTransformer(compact_config(256, 4, 4))
+    assert "embedded default" in _description(default) and "not" not in _description(default)
+    assert "width 256, 4 blocks" in _description(wide) and "not the embedded default" in _description(wide)
