@@ -261,7 +261,7 @@ def _render(rows: list[dict]) -> None:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m export.int8_study",
-        description=__doc__.split("\n\n")[0] + " Prints a table; --json writes every figure.",
+        description=__doc__ + "\nPrints a table; --json writes every figure.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Sizes are WIDTHxBLOCKS[xHEADS[xMLP]]: heads default to width/64, MLP to 4 x width.",
     )
