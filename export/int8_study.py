@@ -234,7 +234,7 @@ def _render(rows: list[dict]) -> None:
 
     console = Console(width=max(Console().width, 110))
     table = Table(title="int8 vs fp32 trunk (onnxruntime CPU, dynamic int8)")
-    for col in ("trunk", "params", "fp32 ms", "int8 ms", "int8 speed-up", "cos min", "weight GEMMs",
+    for col in ("trunk", "params", "fp32 ms", "int8 ms", "int8 speed-up", "token cos min", "weight GEMMs",
                 "bound (free GEMMs)"):  # fmt: skip
         table.add_column(col, justify="left" if col == "trunk" else "right")
     for r in rows:

@@ -24,6 +24,13 @@ BUNDLE_NAME = "synthavs-compact"
 FULL_WEIGHTS = "full.safetensors"  # the name onboard.bench.synth_suite looks for
 
 
+def _bundle_name(model: ClipVisionTransformer) -> str:
+    from export.train_compact import compact_config
+
+    c = model.config
+    return BUNDLE_NAME if c == compact_config() else f"synthavs-w{c.hidden_size}x{c.num_hidden_layers}"
+
+
 def _description(model: ClipVisionTransformer) -> str:
     from export.train_compact import compact_config
 
@@ -64,7 +71,7 @@ def write_compact_bundle(
         model,
         bundle_dir,
         split_block=model.config.num_hidden_layers - 1,
-        name=BUNDLE_NAME,
+        name=_bundle_name(model),
         description=_description(model),
         int8=True,
         fp16=False,

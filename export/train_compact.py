@@ -45,7 +45,9 @@ from onboard.vision.vit import ClipVisionConfig, ClipVisionTransformer, init_wei
 POSITIVE_MIN = 0.3  # a (tile, species) or patch counts as labelled when its best suitability >= this
 
 
-def compact_config(width: int = 128, blocks: int = 8, heads: int = 4, mlp: int | None = None) -> ClipVisionConfig:
+def compact_config(
+    width: int = 128, blocks: int = 8, heads: int = 4, mlp: int | None = None
+) -> ClipVisionConfig:
     """The shipped compact encoder by default: width 128, 8 blocks, 4 heads (about 1.8 M parameters).
 
     Eight blocks so the adapted head (the last block + projection) is a small part of the
@@ -228,8 +230,12 @@ def _parser() -> argparse.ArgumentParser:
         "architecture (default: the shipped compact encoder, width 128, 8 blocks, 4 heads, MLP 512)"
     )
     arch.add_argument("--width", type=int, default=128, help="transformer width (default 128)")
-    arch.add_argument("--blocks", type=int, default=8, help="transformer blocks; the head is the last one (default 8)")
-    arch.add_argument("--heads", type=int, default=4, help="attention heads, must divide the width (default 4)")
+    arch.add_argument(
+        "--blocks", type=int, default=8, help="transformer blocks; the head is the last one (default 8)"
+    )
+    arch.add_argument(
+        "--heads", type=int, default=4, help="attention heads, must divide the width (default 4)"
+    )
     arch.add_argument("--mlp", type=int, default=None, help="MLP hidden size (default 4 x width)")
     return p
 
