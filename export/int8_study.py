@@ -34,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 from onboard.errors import UserError
+from onboard.vision.encoder import open_session
+from onboard.vision.preprocess import IMAGENET_MEAN, IMAGENET_STD, preprocess_rgb
+from onboard.vision.profiling import cosine_stats
 
 WEIGHT_MATMUL = "weight MatMul"
 BIAS_ADD = "bias Add"
@@ -120,16 +123,7 @@ def breakdown(
     }
 
 
-def _session(path: Path, threads: int, profile_prefix: str | None = None):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    if profile_prefix:
-        opts.enable_profiling = True
-        opts.profile_file_prefix = profile_prefix
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+CPU = ["CPUExecutionProvider"]
 
 
 def profile_breakdown(onnx_path: Path, pixels: np.ndarray, threads: int, runs: int = 5) -> dict:
@@ -139,7 +133,7 @@ def profile_breakdown(onnx_path: Path, pixels: np.ndarray, threads: int, runs: i
     model = onnx.load(str(onnx_path), load_external_data=False)
     categories = categorise_nodes(model)
     with tempfile.TemporaryDirectory() as tmp:
-        sess = _session(onnx_path, threads, str(Path(tmp) / "prof"))
+        sess = open_session(onnx_path, CPU, threads, 1, profile_prefix=Path(tmp) / "prof")
         name = sess.get_inputs()[0].name
         sess.run(None, {name: pixels})
         for _ in range(runs):
@@ -157,7 +151,7 @@ def profile_breakdown(onnx_path: Path, pixels: np.ndarray, threads: int, runs: i
 
 def time_pair(fp32: Path, int8: Path, pixels: np.ndarray, threads: int, repeats: int) -> dict:
     """Median run time of both trunks, interleaved so load changes hit both alike."""
-    sessions = {"fp32": _session(fp32, threads), "int8": _session(int8, threads)}
+    sessions = {"fp32": open_session(fp32, CPU, threads, 1), "int8": open_session(int8, CPU, threads, 1)}
     names = {k: s.get_inputs()[0].name for k, s in sessions.items()}
     outs = {k: s.run(None, {names[k]: pixels})[0] for k, s in sessions.items()}  # warm-up
     runs: dict[str, list[float]] = {"fp32": [], "int8": []}
@@ -166,23 +160,22 @@ def time_pair(fp32: Path, int8: Path, pixels: np.ndarray, threads: int, repeats:
             t0 = time.perf_counter()
             s.run(None, {names[k]: pixels})
             runs[k].append(time.perf_counter() - t0)
-    a, b = outs["fp32"].reshape(-1, outs["fp32"].shape[-1]), outs["int8"].reshape(-1, outs["int8"].shape[-1])
-    cos = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
+    width = outs["fp32"].shape[-1]
+    cos_min, _ = cosine_stats(outs["fp32"].reshape(-1, width), outs["int8"].reshape(-1, width))
     fp32_s, int8_s = float(np.median(runs["fp32"])), float(np.median(runs["int8"]))
     return {
         "fp32_s": fp32_s,
         "int8_s": int8_s,
         "int8_speedup": fp32_s / int8_s,
-        "token_cosine_min": float(cos.min()),
+        "token_cosine_min": cos_min,
         "repeats": repeats,
     }
 
 
-def _pixels(image_size: int) -> np.ndarray:
+def _pixels(image_size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> np.ndarray:
     from onboard.bench.synthavs.episode import generate_episode
-    from onboard.vision.preprocess import preprocess_rgb
 
-    return preprocess_rgb(generate_episode("out", 0).tile, image_size)  # a real SynthAVS tile
+    return preprocess_rgb(generate_episode("out", 0).tile, image_size, mean, std)  # a real SynthAVS tile
 
 
 def _param_count(config) -> int:
@@ -201,8 +194,8 @@ def study_bundle(bundle_dir: Path, threads: int, repeats: int) -> dict:
     fp32_path, int8_path = bundle.find("trunk", "fp32"), bundle.find("trunk", "int8")
     if fp32_path is None or int8_path is None:
         raise UserError(f"bundle {bundle_dir} needs both an fp32 and an int8 trunk")
-    vc = bundle.manifest.vision_config
-    pixels = _pixels(vc.image_size)
+    vc, pre = bundle.manifest.vision_config, bundle.manifest.preprocessing
+    pixels = _pixels(pre.image_size, tuple(pre.mean), tuple(pre.std))
     label = f"{bundle_dir.parent.name}/{bundle_dir.name} {vc.hidden_size}x{vc.num_hidden_layers}, trained"
     return {"trunk": label, "params_m": _param_count(vc) / 1e6, **time_pair(fp32_path, int8_path, pixels, threads, repeats),
             **profile_breakdown(fp32_path, pixels, threads)}  # fmt: skip
@@ -215,7 +208,7 @@ def study_size(size: TrunkSize, threads: int, repeats: int) -> dict:
 
     config = compact_config(size.width, size.blocks, size.heads, size.mlp)
     model = init_weights(ClipVisionTransformer(config), seed=0)
-    params = _param_count(config)
+    params = sum(p.numel() for p in model.parameters())
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         export_trunk_and_head(model, d / "trunk.onnx", d / "head.onnx")

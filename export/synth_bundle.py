@@ -24,20 +24,14 @@ BUNDLE_NAME = "synthavs-compact"
 FULL_WEIGHTS = "full.safetensors"  # the name onboard.bench.synth_suite looks for
 
 
-def _bundle_name(model: ClipVisionTransformer) -> str:
+def _identity(model: ClipVisionTransformer) -> tuple[str, str]:
+    """(bundle name, description): the shipped default, or a labelled experiment of another size."""
     from export.train_compact import compact_config
 
     c = model.config
-    return BUNDLE_NAME if c == compact_config() else f"synthavs-w{c.hidden_size}x{c.num_hidden_layers}"
-
-
-def _description(model: ClipVisionTransformer) -> str:
-    from export.train_compact import compact_config
-
-    if model.config == compact_config():
-        return "Compact CLIP-style satellite encoder trained on SynthAVS (embedded default)."
-    c = model.config
-    return (
+    if c == compact_config():
+        return BUNDLE_NAME, "Compact CLIP-style satellite encoder trained on SynthAVS (embedded default)."
+    return f"synthavs-w{c.hidden_size}x{c.num_hidden_layers}", (
         f"CLIP-style satellite encoder trained on SynthAVS, width {c.hidden_size}, {c.num_hidden_layers} blocks, "
         f"MLP {c.intermediate_size} (an experiment, not the embedded default; TTA lr scale tuned on the default)."
     )
@@ -67,12 +61,13 @@ def write_compact_bundle(
         LR_SCALE_KEY: dict(COMPACT_LR_SCALE),
         "training": {k: v for k, v in (training or {}).items() if k != "history"},
     }
+    name, description = _identity(model)
     result = export_bundle(
         model,
         bundle_dir,
         split_block=model.config.num_hidden_layers - 1,
-        name=_bundle_name(model),
-        description=_description(model),
+        name=name,
+        description=description,
         int8=True,
         fp16=False,
         query_embeddings=queries,

@@ -51,7 +51,7 @@ class Encoder(ABC):
         return ScoreMap.from_embeddings(self.patch_embeddings(), query, self.grid, self.logit_scale)
 
 
-def _session_options(intra_op_threads: int | None, inter_op_threads: int | None):
+def _session_options(intra_op_threads: int | None, inter_op_threads: int | None, profile_prefix: str | None):
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -59,11 +59,19 @@ def _session_options(intra_op_threads: int | None, inter_op_threads: int | None)
         opts.intra_op_num_threads = int(intra_op_threads)
     if inter_op_threads is not None:
         opts.inter_op_num_threads = int(inter_op_threads)
+    if profile_prefix is not None:
+        opts.enable_profiling = True
+        opts.profile_file_prefix = str(profile_prefix)
     return opts
 
 
-def open_session(path, providers: Sequence[str], intra_op_threads=None, inter_op_threads=None):
-    """An onnxruntime session that really uses the first requested provider (no silent CPU fallback)."""
+def open_session(
+    path, providers: Sequence[str], intra_op_threads=None, inter_op_threads=None, profile_prefix=None
+):
+    """An onnxruntime session that really uses the first requested provider (no silent CPU fallback).
+
+    `profile_prefix`: turn on onnxruntime's profiler; `session.end_profiling()` returns its JSON path.
+    """
     import onnxruntime as ort
 
     available = ort.get_available_providers()
@@ -74,7 +82,9 @@ def open_session(path, providers: Sequence[str], intra_op_threads=None, inter_op
         )
     try:
         session = ort.InferenceSession(
-            str(path), _session_options(intra_op_threads, inter_op_threads), providers=list(providers)
+            str(path),
+            _session_options(intra_op_threads, inter_op_threads, profile_prefix),
+            providers=list(providers),
         )
     except Exception as exc:  # onnxruntime raises its own Fail / InvalidGraph types
         raise UserError(f"{path}: onnxruntime cannot load it ({str(exc).splitlines()[0]})") from exc

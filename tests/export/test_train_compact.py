@@ -113,12 +113,13 @@ def test_architecture_options_keep_the_contract_and_reject_bad_sizes(tmp_path, c
 
 
 def test_bundle_description_names_non_default_sizes():
-    from export.synth_bundle import BUNDLE_NAME, _bundle_name, _description
+    from export.synth_bundle import BUNDLE_NAME, _identity
     from onboard.vision.vit import ClipVisionTransformer
 
     with torch.device("meta"):
         default = ClipVisionTransformer(compact_config())
         wide = ClipVisionTransformer(compact_config(256, 4, 4))
-    assert "embedded default" in _description(default) and "not" not in _description(default)
-    assert "width 256, 4 blocks" in _description(wide) and "not the embedded default" in _description(wide)
-    assert _bundle_name(default) == BUNDLE_NAME and _bundle_name(wide) == "synthavs-w256x4"
+    (default_name, default_text), (wide_name, wide_text) = _identity(default), _identity(wide)
+    assert "embedded default" in default_text and "not" not in default_text
+    assert "width 256, 4 blocks" in wide_text and "not the embedded default" in wide_text
+    assert default_name == BUNDLE_NAME and wide_name == "synthavs-w256x4"

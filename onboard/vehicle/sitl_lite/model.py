@@ -132,6 +132,11 @@ class VehicleModel:
         return float(self.home_ned[2] - self.pos[2])
 
     @property
+    def target_ned(self) -> tuple[float, float, float]:
+        """Where HOLD / takeoff / a reposition is heading (NED metres)."""
+        return tuple(float(v) for v in self._target)
+
+    @property
     def prearm_ok(self) -> bool:
         return self.faults.gps_ok
 

@@ -189,7 +189,7 @@ class SitlLite:
                 battery_pct=m.battery_pct,
                 home=m.ned_to_global(m.home_ned),
                 sim_time_s=m.t,
-                target_ned_m=tuple(float(v) for v in m._target),
+                target_ned_m=m.target_ned,
             )
 
     def fence_polygons(self) -> list[list[tuple[float, float]]]:
