@@ -58,20 +58,19 @@ def _open_clip_tokenizer():
     spec = importlib.util.find_spec("open_clip")
     if spec is None:
         pytest.skip("open_clip_torch not installed (test extra: pip install --no-deps open_clip_torch ftfy)")
-    if "open_clip" in sys.modules:
-        from open_clip.tokenizer import SimpleTokenizer, default_bpe
-
-        return SimpleTokenizer(), default_bpe()
-    pkg = types.ModuleType("open_clip")
-    pkg.__path__ = list(spec.submodule_search_locations)
-    sys.modules["open_clip"] = pkg
+    shell = "open_clip" not in sys.modules
+    if shell:
+        pkg = types.ModuleType("open_clip")
+        pkg.__path__ = list(spec.submodule_search_locations)
+        sys.modules["open_clip"] = pkg
     try:
         from open_clip.tokenizer import SimpleTokenizer, default_bpe
 
         return SimpleTokenizer(), default_bpe()
     finally:  # the package shell must not stand in for the real open_clip in later tests
-        for name in [m for m in sys.modules if m == "open_clip" or m.startswith("open_clip.")]:
-            del sys.modules[name]
+        if shell:
+            for name in [m for m in sys.modules if m == "open_clip" or m.startswith("open_clip.")]:
+                del sys.modules[name]
 
 
 TEXTS = [

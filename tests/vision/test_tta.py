@@ -95,6 +95,7 @@ def test_shipped_model_learns_the_habitat_the_query_missed():
     from onboard.bench.synth_suite import default_model_dir
     from onboard.bench.synthavs import CLASS_NAMES, generate_episode
     from onboard.core.grid import nearest_cell
+    from onboard.core.metrics import rmse
 
     ep = generate_episode("out", 3)
     assert ep.species.name == "Passer hortulanus"
@@ -108,13 +109,9 @@ def test_shipped_model_learns_the_habitat_the_query_missed():
     empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:60]
     assert len(found) == 3
     adapted = TTAEngine(enc, ep.query).update([(c, 0) for c in empty] + [(c, 1) for c in found], 120)
-
-    def rmse(m):
-        return float(np.sqrt(np.mean((m - ep.gt_map) ** 2)))
-
     assert adapted[crop].mean() > prior[crop].mean() + 0.1
     assert adapted[forest].mean() < adapted[crop].mean()
-    assert rmse(adapted) < rmse(prior) - 0.02
+    assert rmse(adapted, ep.gt_map) < rmse(prior, ep.gt_map) - 0.02
 
 
 def test_lr_scale_comes_from_the_bundle_else_the_reference(encoder):
