@@ -48,9 +48,12 @@ class FaultMonitor:
 
     # ----- expectations -----
     def expect(self, modes: set[str]) -> None:
+        """Modes PX4 may show after the command about to be sent. A mode not shown yet gets
+        `mode_grace_s` to appear; one PX4 already shows (a goto from HOLD stays in HOLD) counts as
+        seen at once, so leaving it right after the command is a takeover without the grace."""
         self.expected = frozenset(modes)
         self._expected_since = time.monotonic()
-        self._expected_seen = False
+        self._expected_seen = self.streams.telem.flight_mode in self.expected
 
     def on_change(self, kind: str) -> None:
         """Telemetry callback (flight_mode / armed / connection updates)."""

@@ -45,6 +45,15 @@ def test_mode_left_after_it_was_shown_is_a_sticky_takeover():
             mon.guard(safety_command=safety)
 
 
+def test_leaving_a_commanded_mode_already_shown_is_a_takeover_without_grace():
+    """A goto from HOLD keeps HOLD: a pilot switch right after it (before any mode poll) trips at
+    once, not after the grace period a mode change would get."""
+    streams, mon, _ = flying(grace_s=60.0)
+    mon.expect({"HOLD"})
+    heartbeat(streams, True, "POSCTL")
+    assert isinstance(mon.fault, VehicleModeTakeover) and "POSCTL" in str(mon.fault)
+
+
 def test_commanded_mode_not_shown_yet_gets_a_grace_period():
     streams, mon, _ = flying(grace_s=0.05)
     streams.telem.flight_mode = "TAKEOFF"
