@@ -7,11 +7,18 @@ from onboard.bench.avs import avs_bench_episodes, avs_gt_episodes, find_data_dir
 from onboard.cli import main
 from onboard.core.grid import nearest_cell
 from onboard.core.metrics import BENCH_KEYS
+from onboard.errors import UserError
 
 
 @pytest.fixture(scope="module")
 def data_dir():
-    return find_data_dir()
+    """The real AVS-Bench data (shared/data/avs-bench beside the repo, or $SEARCHTTA_AVS_BENCH).
+
+    A clone on its own has no data: these tests are then skipped, with the reason, not failed."""
+    try:
+        return find_data_dir()
+    except UserError as exc:
+        pytest.skip(str(exc))
 
 
 def test_starts_follow_reference_order(data_dir):
@@ -39,7 +46,7 @@ def _run(capsys, *argv):
     return rc, out.out, out.err
 
 
-def test_bench_json_csv(tmp_path, capsys):
+def test_bench_json_csv(tmp_path, capsys, data_dir):  # data_dir: skip without data
     path = tmp_path / "r.json"
     rc, _, _ = _run(
         capsys,
