@@ -173,7 +173,7 @@ def time_pair(fp32: Path, int8: Path, pixels: np.ndarray, threads: int, repeats:
 
 
 def _pixels(image_size: int, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> np.ndarray:
-    from onboard.bench.synthavs.episode import generate_episode
+    from onboard.sim.synthavs.episode import generate_episode
 
     return preprocess_rgb(generate_episode("out", 0).tile, image_size, mean, std)  # a real SynthAVS tile
 
@@ -202,8 +202,8 @@ def study_bundle(bundle_dir: Path, threads: int, repeats: int) -> dict:
 
 
 def study_size(size: TrunkSize, threads: int, repeats: int) -> dict:
+    from export.compact_model import compact_config
     from export.onnx_tools import export_trunk_and_head, quantize_int8
-    from export.train_compact import compact_config
     from onboard.vision.vit import ClipVisionTransformer, init_weights
 
     config = compact_config(size.width, size.blocks, size.heads, size.mlp)

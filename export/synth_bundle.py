@@ -15,7 +15,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from onboard.bench.synthavs import WORLD_SEED, generate_episode, species_bank
+from onboard.sim.synthavs import WORLD_SEED, generate_episode, species_bank
 from onboard.vision.bundle import sha256_of
 from onboard.vision.tta import COMPACT_LR_SCALE, LR_SCALE_KEY
 from onboard.vision.vit import ClipVisionTransformer
@@ -26,7 +26,7 @@ FULL_WEIGHTS = "full.safetensors"  # listed in extra.full_weights with its sha25
 
 def _identity(model: ClipVisionTransformer) -> tuple[str, str]:
     """(bundle name, description): the shipped default, or a labelled experiment of another size."""
-    from export.train_compact import compact_config
+    from export.compact_model import compact_config
 
     c = model.config
     if c == compact_config():

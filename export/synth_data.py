@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from onboard.bench.synthavs import family_species, generate_episode
-from onboard.bench.synthavs.episode import INTENSITY_BLUR_PX
-from onboard.bench.synthavs.landcover import TILE_PX, edge_masks
 from onboard.core.grid import GRID_N
+from onboard.sim.synthavs import family_species, generate_episode
+from onboard.sim.synthavs.episode import INTENSITY_BLUR_PX
+from onboard.sim.synthavs.landcover import TILE_PX, edge_masks
 
 LABEL_RES = 128  # suitability is computed on a 128 px class map: 16x cheaper, same cell averages
 

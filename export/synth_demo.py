@@ -25,8 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from onboard.bench.synthavs import WORLD_SEED, generate_episode
 from onboard.core.grid import GeoBounds, GeoGrid, nearest_cell
+from onboard.sim.synthavs import WORLD_SEED, generate_episode
 
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "onboard" / "assets" / "demo"
 DEMO_EXTENT_M = 1000.0

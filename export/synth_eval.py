@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 import torch
 
-from onboard.bench.synthavs import Episode, cell_map, generate_episode
-from onboard.bench.synthavs.episode import INTENSITY_BLUR_PX
-from onboard.bench.synthavs.landcover import edge_masks
 from onboard.core.scoremap import ScoreMap
+from onboard.sim.synthavs import Episode, cell_map, generate_episode
+from onboard.sim.synthavs.episode import INTENSITY_BLUR_PX
+from onboard.sim.synthavs.landcover import edge_masks
 from onboard.vision.preprocess import preprocess_rgb
 
 PatchEncoder = Callable[[np.ndarray], np.ndarray]  # uint8 (512, 512, 3) tile -> (576, 512) embeddings

@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from onboard.bench.synthavs import CLASS_NAMES, generate_episode
+from onboard.sim.synthavs import CLASS_NAMES, generate_episode
 
 _CLASS_RGB = np.array(
     [(40, 80, 160), (30, 100, 40), (150, 200, 90), (230, 200, 80), (190, 150, 110), (200, 60, 60)], np.uint8

@@ -20,7 +20,7 @@ COMMANDS: list[tuple[str, str]] = [
     ("onboard.runtime.cli", "run"),
     ("onboard.bench.cli", "bench"),
     ("export.cli", "export"),
-    ("onboard.vision.profile_cli", "profile"),
+    ("onboard.tools.profile_cli", "profile"),
     ("onboard.vehicle.sitl_lite.cli", "sitl-lite"),
     ("export.hub_cli:register_models", "models"),
     ("export.hub_cli:register_data", "data"),

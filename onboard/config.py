@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from onboard.config_yaml import ConfigError, _read_yaml, _Section
+from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
 from onboard.device_profile import (  # noqa: F401  (re-exported: the config API in one place)
     BUDGET_KEYS,
     DEFAULT_PROFILE,
@@ -81,6 +82,7 @@ class TTAConfig:
     period_steps: int | None = None  # None: from the device profile
     deadline_s: float | None = None  # None: from the device profile (real seconds)
     on_positive: bool = True
+    mode: str = DEFAULT_TTA_MODE  # onboard (robust, held-out acceptance) | reference (the paper's step)
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,10 @@ class DetectionsConfig:
     udp_port: int = 14600
     min_confidence: float = 0.5
     dedupe_radius_m: float = 5.0
+    # What the detector is known to do; TTA's likelihood takes false positives as a floor (the
+    # defaults are the paper's perfect sensor).
+    recall: float = 1.0
+    false_positives_per_step: float = 0.0
     camera: CameraConfig = field(default_factory=CameraConfig)
 
 
@@ -328,6 +334,7 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
         period_steps=t.pos_int("period_steps"),
         deadline_s=t.num("deadline_s", lo=0.0, lo_open=True),
         on_positive=t.boolean("on_positive", True),
+        mode=t.text("mode", DEFAULT_TTA_MODE, choices=TTA_MODES),
     )
     t.check_unknown()
 
@@ -359,6 +366,8 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
         udp_port=port,
         min_confidence=d.num("min_confidence", 0.5, lo=0.0, hi=1.0),
         dedupe_radius_m=d.num("dedupe_radius_m", 5.0, lo=0.0),
+        recall=d.num("recall", 1.0, lo=0.0, hi=1.0, lo_open=True),
+        false_positives_per_step=d.num("false_positives_per_step", 0.0, lo=0.0, hi=5.0),
         camera=camera,
     )
     d.check_unknown()

@@ -19,6 +19,7 @@ from rich.table import Table
 
 from onboard.bench.suites import SUITES, BenchOptions, episodes, run_one, validate
 from onboard.core.metrics import BENCH_FIGURES, EpisodeMetrics, aggregate
+from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
 from onboard.errors import UserError
 from onboard.planners import PLANNERS
 
@@ -74,7 +75,33 @@ def register(sub) -> None:
     tta.add_argument("--tta", dest="tta", action="store_true", help="test-time adaptation (synth only)")
     tta.add_argument("--no-tta", dest="tta", action="store_false", help="no adaptation (default)")
     p.set_defaults(tta=False)
-    p.add_argument("--tta-scope", default="head", choices=["head", "last-k", "full"], help="what TTA adapts")
+    p.add_argument(
+        "--tta-mode",
+        default=DEFAULT_TTA_MODE,
+        choices=TTA_MODES,
+        help="onboard: the robust default (held-out acceptance, docs/tta.md); reference: the paper's "
+        "procedure (one Adam step from the base weights, scope full by default)",
+    )
+    p.add_argument(
+        "--tta-scope",
+        default=None,
+        choices=["head", "last-k", "full"],
+        help="what reference-mode TTA adapts (default full: the reference)",
+    )
+    p.add_argument(
+        "--baseline",
+        default=None,
+        choices=["no-tta", *TTA_MODES],
+        help="also fly this arm on the same episodes and report paired differences with 95 %% CIs",
+    )
+    p.add_argument("--detector-recall", type=float, default=1.0, help="synth detector recall (default 1)")
+    p.add_argument(
+        "--detector-fp-rate",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="synth detector false positives per step (default 0: the perfect sensor)",
+    )
     p.add_argument(
         "--sensor-border",
         type=int,
@@ -91,7 +118,8 @@ def register(sub) -> None:
         "--lr-scale",
         type=float,
         default=None,
-        help="TTA learning-rate multiplier (default: the bundle's manifest per scope, else 1 = reference)",
+        help="reference-mode TTA learning-rate multiplier (default: the bundle's manifest per scope, "
+        "else 1 = the paper's schedule)",
     )
     p.add_argument("--last-k", type=int, default=1, help="blocks adapted by --tta-scope last-k (default 1)")
     p.add_argument("--data", default=None, help="AVS-Bench folder (default: shared/data/avs-bench)")
@@ -186,6 +214,10 @@ def run_bench(
     if opts.tta:
         summary["tta_scope"] = opts.tta_scope
         summary["tta_lr_scale"] = opts.extra.get("lr_scale")
+        summary["tta_mode"] = opts.extra.get("tta_mode", DEFAULT_TTA_MODE)
+    if opts.suite == "synth":
+        summary["detector_recall"] = opts.extra.get("detector_recall", 1.0)
+        summary["detector_fp_per_step"] = opts.extra.get("detector_fp_rate", 0.0)
     rows = [{"index": ep.index, "name": ep.name, **asdict(m)} for ep, m in zip(eps, ordered, strict=True)]
     return summary, rows
 
@@ -205,7 +237,7 @@ def run(args) -> int:
         budget=args.budget,
         seed=args.seed,
         tta=args.tta,
-        tta_scope=args.tta_scope,
+        tta_scope=args.tta_scope or ("full" if args.tta_mode == "reference" else "head"),
         data_dir=args.data,
         sensor_border=args.sensor_border,
         extra={
@@ -213,13 +245,16 @@ def run(args) -> int:
             "precision": args.precision,
             "lr_scale": args.lr_scale,
             "last_k": args.last_k,
+            "tta_mode": args.tta_mode,
+            "detector_recall": args.detector_recall,
+            "detector_fp_rate": args.detector_fp_rate,
         },
     )
     summary, rows = run_bench(opts, args.episodes, args.workers, args.quiet, args.backend, args.address)
     console = Console()
     table = Table(
         title=f"searchtta bench: {opts.suite}/{opts.split}, {opts.planner}, B={opts.budget}"
-        + (f", TTA ({opts.tta_scope})" if opts.tta else "")
+        + (f", TTA ({opts.extra['tta_mode']}, {opts.tta_scope})" if opts.tta else "")
     )
     keys = ["episodes", *BENCH_FIGURES, "wall_s"]
     for k in keys:
@@ -230,6 +265,10 @@ def run(args) -> int:
         console.print(
             f"path-free bound (top B+1 cells of the map, no path): {summary['path_free_bound_pct']:.2f} % found"
         )
+    if args.baseline:
+        from onboard.bench.paired import run_baseline
+
+        run_baseline(summary, rows, opts, args, run_bench, console)
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -16,13 +16,12 @@ import numpy as np
 
 from onboard.bench.episode_runner import run_episode
 from onboard.core.grid import nearest_cell
-from onboard.core.metrics import EpisodeMetrics
+from onboard.core.metrics import EpisodeMetrics, steps_to_first
 from onboard.core.scoremap import map_is_valid
-from onboard.core.sppp import should_trigger, tta_samples
+from onboard.core.sppp import DEFAULT_TTA_MODE, should_trigger, tta_samples
 from onboard.errors import UserError
 from onboard.planners import make_planner
-
-FULL_WEIGHTS = "full.safetensors"  # optional: whole-encoder weights for --tta-scope full
+from onboard.sim.synthavs.detector import DetectorModel, EpisodeDetector
 
 
 def default_model_dir() -> Path:
@@ -40,7 +39,7 @@ _CACHE: dict = {}
 
 
 def synth_episodes(opts) -> list[SynthJob]:
-    from onboard.bench.synthavs import SPLIT_SIZES
+    from onboard.sim.synthavs import SPLIT_SIZES
 
     _model(opts)  # fail early (one line) on a missing / corrupt bundle, before forking workers
     return [SynthJob(i, f"{opts.split}-{i:04d}", opts.split) for i in range(SPLIT_SIZES[opts.split])]
@@ -61,25 +60,36 @@ def _model(opts):
         if opts.tta and opts.tta_scope == "full":
             from onboard.vision.checkpoint import load_vit
 
-            path = root / FULL_WEIGHTS
-            if not path.is_file():
-                raise UserError(f"--tta-scope full needs the whole encoder's weights at {path}")
+            path = bundle.extra_path("full_weights", "--tta-scope full")  # sha256-checked on load
             full = load_vit(path, split_block=bundle.manifest.split_block)
         _CACHE.clear()
         _CACHE[key] = (encoder, full)
     return _CACHE[key]
 
 
+def detector_model(opts) -> DetectorModel:
+    """The bench's detector (--detector-recall / --detector-fp-rate); default the perfect sensor."""
+    try:
+        return DetectorModel(
+            recall=float(opts.extra.get("detector_recall", 1.0)),
+            fp_per_step=float(opts.extra.get("detector_fp_rate", 0.0)),
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
 def run_synth_episode(job: SynthJob, opts) -> EpisodeMetrics:
-    from onboard.bench.synthavs import generate_episode
+    from onboard.sim.synthavs import generate_episode
+    from onboard.sim.synthavs.episode import SPLIT_CODES
 
     ep = generate_episode(job.split, job.index, seed=opts.seed)
     encoder, full = _model(opts)
     encoder.encode(ep.tile)
     initial = encoder.score_map(ep.query).planner
-    adapter = None
-    if opts.tta:
-        adapter = _tta_adapter(encoder, full, ep, opts)
+    detector = EpisodeDetector(detector_model(opts), ep.targets, seed=(opts.seed, SPLIT_CODES[job.split], job.index),
+                               border_px=opts.sensor_border)  # fmt: skip
+    engine = _tta_engine(encoder, full, ep, opts) if opts.tta else None
+    adapter = None if engine is None and detector.model.perfect else _adapter(engine, detector)
     planner = make_planner(opts.planner)
     metrics, _ = run_episode(
         ep.targets,
@@ -92,39 +102,61 @@ def run_synth_episode(job: SynthJob, opts) -> EpisodeMetrics:
         gt_map=ep.gt_map,
         border_px=opts.sensor_border,
     )
+    if not detector.model.perfect:  # found = true targets the detector reported (not just overflown)
+        metrics.found = len(detector.reported)
+        metrics.found_frac = metrics.found / metrics.total if metrics.total else float("nan")
+        metrics.steps_to_first = steps_to_first(detector.true_per_step)
     return metrics
 
 
-def _tta_adapter(encoder, full, ep, opts):
+def _tta_engine(encoder, full, ep, opts):
     import copy
 
     from onboard.vision.preprocess import preprocess_rgb
-    from onboard.vision.tta import TTAEngine
+    from onboard.vision.tta import make_engine
 
     kwargs = {}
-    if opts.tta_scope == "full":
+    if opts.tta_scope == "full" and opts.extra.get("tta_mode", DEFAULT_TTA_MODE) == "reference":
         pre = encoder.bundle.manifest.preprocessing
         kwargs = {
             "full_model": copy.deepcopy(full),
             "pixels": preprocess_rgb(ep.tile, pre.image_size, tuple(pre.mean), tuple(pre.std)),
         }
-    engine = TTAEngine(
+    return make_engine(
         encoder,
         ep.query,
+        mode=opts.extra.get("tta_mode", DEFAULT_TTA_MODE),
         scope=opts.tta_scope,
         lr_scale=opts.extra.get("lr_scale"),
         last_k=int(opts.extra.get("last_k", 1)),
         seed=opts.seed,
+        fp_per_step=detector_model(opts).fp_per_step,
         **kwargs,
     )
+
+
+def _adapter(engine, detector: EpisodeDetector):
+    """Called after every step: the detector reports on the new cell (the start cell on the first
+    call), and on a trigger the engine adapts on every sample so far. The perfect detector's counts
+    are the episode's own (new targets per step); otherwise the confidence-weighted reports."""
     last = {"step": 0}
 
     def adapt(state) -> np.ndarray | None:
+        while len(detector.true_per_step) < len(state.trajectory):
+            detector.observe(state.trajectory[len(detector.true_per_step)])
+        if engine is None:
+            return None
         step = state.steps_taken
-        if not should_trigger(step, state.new_per_step[-1], last["step"]):
+        if detector.model.perfect:
+            counts, reports = state.new_per_step, state.new_per_step[-1]
+        else:
+            counts, reports = detector.weight_per_step, detector.reports_per_step[-1]
+        if not should_trigger(step, reports, last["step"]):
             return None
         last["step"] = step
-        new_map = engine.update(tta_samples(state.trajectory, state.new_per_step), step)
+        new_map = engine.update(tta_samples(state.trajectory, counts), step)
+        if new_map is None:  # the engine rejected its update: keep the current map
+            return None
         return new_map if map_is_valid(new_map) else None  # guard: keep the previous map
 
     return adapt

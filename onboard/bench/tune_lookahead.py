@@ -62,7 +62,7 @@ _ENCODER = None
 def _episode(job) -> list[float]:
     global _ENCODER
     from onboard.bench.synth_suite import default_model_dir
-    from onboard.bench.synthavs import generate_episode
+    from onboard.sim.synthavs import generate_episode
 
     split, index, seed, budget, configs = job
     if _ENCODER is None:
@@ -86,8 +86,8 @@ def decision_latency(split: str, seed: int, episodes: int, budget: int, cfg: dic
     import time
 
     from onboard.bench.synth_suite import default_model_dir
-    from onboard.bench.synthavs import generate_episode
     from onboard.core.episode import EpisodeState
+    from onboard.sim.synthavs import generate_episode
     from onboard.vision.bundle import load_bundle
     from onboard.vision.encoder import SatelliteEncoder
 

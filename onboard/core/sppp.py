@@ -5,6 +5,17 @@ a_pos = 4;  a_neg_i = min(1, beta * (O_r / L_r) ** gamma), beta = 1/9, gamma = 2
 r = region of sample i, L_r = patches in r, O_r = distinct visited patches in r.
 Samples are every visited cell of the trajectory (revisits included) with c_i = new targets
 found on the step that reached it. lr = 1e-6 + (1e-5 - 1e-6) * t / 576 at step t.
+
+The onboard mode (docs/tta.md) uses the same process with its scale profiled out. Counts c_i at
+the visited samples are Poisson with intensity kappa * (p_i + phi): kappa (targets per unit
+score, times the detector's recall) is unknown and is maximised out, phi is the detector's
+false-positive floor in score units. What is left is the scale-free SPPP log-likelihood
+
+    ll = sum_i c_i log(p_i + phi) - C log sum_i (p_i + phi),   C = sum_i c_i
+
+(the detections' distribution over the visited samples; no detections, no information). It is
+fitted in a low-dimensional read-out correction (see `fit_readout`) and compared on held-out
+samples (`heldout_mask`).
 """
 
 from __future__ import annotations
@@ -19,8 +30,12 @@ GAMMA = 2.0
 LOG_EPS = 1e-6
 LR_START, LR_END, LR_STEPS = 1e-6, 1e-5, 576
 TRIGGER_PERIOD = 20
+# How an update adapts (onboard/vision/tta.py): "reference" = the procedure above, exactly;
+# "onboard" = the robust default (scale-free likelihood, read-out fit, held-out acceptance).
+TTA_MODES = ("onboard", "reference")
+DEFAULT_TTA_MODE = "onboard"
 
-Sample = tuple[tuple[int, int], int]
+Sample = tuple[tuple[int, int], float]  # (cell, count: new targets, or their summed confidences)
 
 
 def sample_indices(samples: Sequence[Sample], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -69,6 +84,107 @@ def tta_samples(trajectory: Sequence[tuple[int, int]], new_per_step: Sequence[in
     start window count as found but do not enter the loss as positives). The bench and the
     flight both build their samples here."""
     return [
-        (tuple(cell), 0 if i == 0 else int(c))  # type: ignore[misc]
+        (tuple(cell), 0 if i == 0 else _count(c))  # type: ignore[misc]
         for i, (cell, c) in enumerate(zip(trajectory, new_per_step, strict=True))
     ]
+
+
+def _count(c) -> float:
+    """A count stays an int when it is one (perfect sensor); confidence-weighted counts are floats."""
+    return int(c) if float(c).is_integer() else float(c)
+
+
+# -- scale-free SPPP likelihood and the read-out fit (onboard mode) ------------------------------
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * z))  # no overflow warnings for large |z|
+
+
+def visit_table(sample_patches: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(distinct patches, visits per patch, summed count per patch) of a sample list."""
+    patches, inverse = np.unique(sample_patches, return_inverse=True)
+    visits = np.bincount(inverse).astype(np.float64)
+    return patches, visits, np.bincount(inverse, weights=counts, minlength=len(patches))
+
+
+def profile_log_likelihood(p: np.ndarray, visits: np.ndarray, counts: np.ndarray, phi: float) -> float:
+    """Scale-free SPPP log-likelihood of summed counts at distinct patches with scores p (visits
+    = samples per patch): sum c log(p + phi) - C log sum visits (p + phi). 0 without detections."""
+    total = float(counts.sum())
+    if total <= 0:
+        return 0.0
+    lam = np.maximum(p, 0.0) + max(phi, LOG_EPS)
+    return float((counts * np.log(lam)).sum() - total * np.log((visits * lam).sum()))
+
+
+def readout_objective(
+    beta: np.ndarray, z0: np.ndarray, basis: np.ndarray, visits: np.ndarray, counts: np.ndarray,
+    phi: float, precision: float,
+) -> tuple[float, np.ndarray, np.ndarray]:  # fmt: skip
+    """Negative scale-free log-likelihood of logits z = z0 + basis @ beta (at the distinct visited
+    patches) plus the Gaussian prior precision/2 |beta|^2; returns (value, gradient, Hessian)."""
+    z = z0 + basis @ beta
+    p = _sigmoid(z)
+    d1 = p * (1.0 - p)  # dp/dz
+    d2 = d1 * (1.0 - 2.0 * p)  # d2p/dz2
+    lam = p + max(phi, LOG_EPS)
+    total = float(counts.sum())
+    mass = float((visits * lam).sum())
+    value = -float((counts * np.log(lam)).sum()) + total * np.log(mass) + 0.5 * precision * float(beta @ beta)
+    g_z = -counts * d1 / lam + total * visits * d1 / mass
+    h_z = -counts * (d2 * lam - d1 * d1) / lam**2 + total * visits * d2 / mass
+    v = basis.T @ (visits * d1)
+    grad = basis.T @ g_z + precision * beta
+    hess = (basis.T * h_z) @ basis - (total / mass**2) * np.outer(v, v) + precision * np.eye(len(beta))
+    return value, grad, hess
+
+
+def fit_readout(
+    z0: np.ndarray, basis: np.ndarray, visits: np.ndarray, counts: np.ndarray, phi: float,
+    precision: float, iterations: int = 20, tol: float = 1e-7,
+) -> tuple[np.ndarray, float]:  # fmt: skip
+    """MAP estimate of beta (damped Newton: the step size comes from the curvature; Levenberg
+    damping where the Hessian is not positive definite; backtracking keeps every step downhill).
+    Returns (beta, penalised log-likelihood gain over beta = 0)."""
+    k = basis.shape[1]
+    beta = np.zeros(k)
+    value, grad, hess = readout_objective(beta, z0, basis, visits, counts, phi, precision)
+    start = value
+    eye = np.eye(k)
+    for _ in range(iterations):
+        if float(np.abs(grad).max()) < tol:
+            break
+        damping = 0.0
+        while True:
+            try:
+                np.linalg.cholesky(hess + damping * eye)
+                break
+            except np.linalg.LinAlgError:
+                damping = max(2.0 * damping, 1e-3 * precision + 1e-9)
+        step = -np.linalg.solve(hess + damping * eye, grad)
+        t = 1.0
+        while True:
+            trial = beta + t * step
+            v_new, g_new, h_new = readout_objective(trial, z0, basis, visits, counts, phi, precision)
+            if v_new <= value + 1e-4 * t * float(grad @ step) or t < 1e-6:
+                break
+            t *= 0.5
+        if v_new > value:  # no descent left (numerically converged)
+            break
+        beta, value, grad, hess = trial, v_new, g_new, h_new
+    return beta, start - value
+
+
+def principal_basis(embeddings: np.ndarray, rank: int) -> np.ndarray:
+    """(D, rank) top principal directions of a tile's patch embeddings (centred): the directions
+    along which its land covers differ, so a read-out correction there re-weights what the tile
+    shows instead of fitting noise."""
+    x = np.asarray(embeddings, dtype=np.float64)
+    _, _, vt = np.linalg.svd(x - x.mean(0), full_matrices=False)
+    return vt[: min(rank, vt.shape[0])].T.copy()
+
+
+def heldout_mask(sample_patches: np.ndarray, every: int) -> np.ndarray:
+    """Held-out samples: every `every`-th distinct patch in first-visit order (all its visits)."""
+    order = list(dict.fromkeys(int(i) for i in sample_patches))
+    held = set(order[every - 1 :: every])
+    return np.array([int(i) in held for i in sample_patches], dtype=bool)

@@ -39,7 +39,7 @@ class Scenario:
 
 def load_scenario(cfg: MissionConfig) -> Scenario:
     if cfg.scenario is not None:
-        from onboard.bench.synthavs.episode import generate_episode
+        from onboard.sim.synthavs.episode import generate_episode
 
         sc = cfg.scenario
         if cfg.sim.targets:
@@ -155,7 +155,8 @@ def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim"
     base = encoder.score_map(query)
     if base.problem() is not None:
         raise UserError(f"the model's initial map is unusable: {base.problem()}")
-    tta_update = build_tta(encoder, query, profile) if cfg.tta.enabled else None
+    tta_update = build_tta(encoder, query, profile, cfg.tta.mode,
+                           cfg.detections.false_positives_per_step) if cfg.tta.enabled else None  # fmt: skip
 
     planner = make_planner(cfg.planner)
     start = start_cell(cfg, scenario, grid, planner)
@@ -196,13 +197,18 @@ def mission_start_latlon(cfg: MissionConfig) -> tuple[float, float]:
     return grid.cell_to_latlon(start_cell(cfg, scenario, grid, make_planner(cfg.planner)))
 
 
-def build_tta(encoder, query: np.ndarray, profile: DeviceProfile):
-    """The TTA update function for the scheduler's worker: samples, step -> planner map."""
+def build_tta(
+    encoder, query: np.ndarray, profile: DeviceProfile, mode: str = "onboard", fp_per_step: float = 0.0
+):
+    """The TTA update function for the scheduler's worker: samples, step -> planner map, or None
+    when the onboard mode rejects its update (the scheduler keeps the last map). The bench builds
+    its engines with the same make_engine (reference mode: the profile's scope, as `full` needs the
+    whole encoder's weights and the tile)."""
     import torch
 
-    from onboard.vision.tta import TTAEngine
+    from onboard.vision.tta import make_engine
 
-    engine = TTAEngine(encoder, query, scope=profile.tta.scope)
+    engine = make_engine(encoder, query, mode=mode, scope=profile.tta.scope, fp_per_step=fp_per_step)
 
     def update(samples, step):
         torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share

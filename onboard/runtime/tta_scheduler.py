@@ -2,7 +2,9 @@
 
 Every `period_steps` steps, or after a step that found a target, the scheduler submits an update
 with all measurements so far to a single worker thread. The planner keeps the last corrected map
-until a new one has arrived in time and passed the guard. An update that misses the deadline
+until a new one has arrived in time and passed the guard. An update may also return None: the
+onboard TTA mode rejected it (it did not explain held-out observations better); that is logged
+as `tta_rejected`, is not a fallback, and the last map stays. An update that misses the deadline
 (real seconds, measured from submission), raises, or fails the guard is dropped and logged, and
 the last corrected map stays in use. Only one update runs at a time: a trigger while one is
 running is deferred to the first step after it finishes (the update then carries all samples).
@@ -25,7 +27,7 @@ import numpy as np
 from onboard.core.scoremap import map_problem
 
 Sample = tuple[tuple[int, int], int]  # (cell, new targets found on the step that reached it)
-MapUpdate = Callable[[list[Sample], int], np.ndarray]
+MapUpdate = Callable[[list[Sample], int], "np.ndarray | None"]  # None: rejected, keep the map
 Log = Callable[..., None]
 
 
@@ -59,6 +61,7 @@ class TTAStats:
     submitted: int = 0
     completed: int = 0
     applied: int = 0
+    rejected: int = 0  # the onboard mode kept the last map (no better explanation of the data)
     fallbacks: int = 0
     fallback_reasons: dict[str, int] = field(default_factory=dict)
     deferred: int = 0
@@ -72,6 +75,7 @@ class TTAStats:
         self.fallbacks = int(saved["tta_fallbacks"])
         self.fallback_reasons = dict(saved["tta_fallback_reasons"])
         self.deferred = int(saved["tta_deferred"])
+        self.rejected = int(saved.get("tta_rejected", 0))
         self.latencies_s = [float(x) for x in saved["latencies_s"]]
         self.completed = len(self.latencies_s)
         self.staleness_steps = [int(x) for x in saved.get("staleness_steps", [])]
@@ -81,6 +85,7 @@ class TTAStats:
         return {
             "tta_submitted": self.submitted,
             "tta_updates_applied": self.applied,
+            "tta_rejected": self.rejected,
             "tta_fallbacks": self.fallbacks,
             "tta_fallback_reasons": dict(self.fallback_reasons),
             "tta_deferred": self.deferred,
@@ -210,6 +215,12 @@ class TTAScheduler:
             self._fallback(job, "deadline", latency, "result arrived after the deadline")
             return
         result = fut.result()
+        if result is None:  # the engine rejected its own update: not a failure, the last map stays
+            self.stats.completed += 1
+            self.stats.rejected += 1
+            self.stats.latencies_s.append(latency)
+            self.log("tta_rejected", job=job.id, step=job.step, latency_s=round(latency, 4))
+            return
         why = check_planner_map(result, self.n)
         if why is not None:
             self._fallback(job, "guard", latency, why)

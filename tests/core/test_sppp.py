@@ -41,3 +41,87 @@ def test_sample_indices_validation():
         sample_indices([((24, 0), 0)], 24)
     with pytest.raises(ValueError):
         sample_indices([((0, 0), float("nan"))], 24)
+
+
+# -- onboard mode maths -----------------------------------------------------------------------------
+from onboard.core.sppp import (  # noqa: E402
+    fit_readout,
+    heldout_mask,
+    principal_basis,
+    profile_log_likelihood,
+    readout_objective,
+    tta_samples,
+    visit_table,
+)
+
+
+def test_tta_samples_start_counts_zero_and_keep_weights():
+    assert tta_samples([(0, 0), (0, 1), (0, 0)], [2, 1, 0]) == [((0, 0), 0), ((0, 1), 1), ((0, 0), 0)]
+    samples = tta_samples([(0, 0), (0, 1)], [0.7, 0.45])
+    assert samples == [((0, 0), 0), ((0, 1), 0.45)] and isinstance(samples[1][1], float)
+
+
+def test_visit_table_sums_revisits():
+    patches, visits, counts = visit_table(np.array([5, 3, 5, 5]), np.array([0.0, 1.0, 0.5, 0.0]))
+    assert patches.tolist() == [3, 5] and visits.tolist() == [1, 3] and counts.tolist() == [1.0, 0.5]
+
+
+def test_profile_likelihood_by_hand_and_scale_free():
+    p, visits, counts = np.array([0.2, 0.6, 0.1]), np.array([1.0, 2.0, 1.0]), np.array([0.0, 1.0, 2.0])
+    lam = p + 1e-6
+    expected = 1.0 * math.log(lam[1]) + 2.0 * math.log(lam[2]) - 3.0 * math.log((visits * lam).sum())
+    assert profile_log_likelihood(p, visits, counts, 0.0) == pytest.approx(expected)
+    # the scale is profiled out: a map times a constant explains the detections equally well
+    assert profile_log_likelihood(3 * p, visits, counts, 1e-9) == pytest.approx(
+        profile_log_likelihood(p, visits, counts, 1e-9), abs=1e-4
+    )
+    assert profile_log_likelihood(p, visits, np.zeros(3), 0.0) == 0.0  # no detections, no information
+
+
+def _problem(seed=0, m=12, k=3):
+    rng = np.random.default_rng(seed)
+    z0, basis = rng.normal(size=m), rng.normal(size=(m, k))
+    visits = rng.integers(1, 3, size=m).astype(float)
+    counts = np.where(rng.random(m) < 0.3, rng.random(m) * 2, 0.0)
+    counts[0] = 1.0
+    return z0, basis, visits, counts
+
+
+def test_readout_gradient_and_hessian_match_finite_differences():
+    z0, basis, visits, counts = _problem()
+    beta = np.array([0.3, -0.2, 0.1])
+    value, grad, hess = readout_objective(beta, z0, basis, visits, counts, 0.05, 2.0)
+    eps = 1e-6
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = eps
+        vp, gp, _ = readout_objective(beta + e, z0, basis, visits, counts, 0.05, 2.0)
+        vm, gm, _ = readout_objective(beta - e, z0, basis, visits, counts, 0.05, 2.0)
+        assert (vp - vm) / (2 * eps) == pytest.approx(grad[j], rel=1e-5, abs=1e-7)
+        assert np.allclose((gp - gm) / (2 * eps), hess[:, j], rtol=1e-4, atol=1e-6)
+    # the objective is the negative profile likelihood plus the prior
+    p = 1 / (1 + np.exp(-(z0 + basis @ beta)))
+    assert value == pytest.approx(-profile_log_likelihood(p, visits, counts, 0.05) + 1.0 * beta @ beta)
+
+
+def test_fit_readout_descends_to_a_stationary_point_and_stays_put_without_detections():
+    z0, basis, visits, counts = _problem(1)
+    beta, gain = fit_readout(z0, basis, visits, counts, 1e-6, 1.0)
+    value, grad, _ = readout_objective(beta, z0, basis, visits, counts, 1e-6, 1.0)
+    start, _, _ = readout_objective(np.zeros(3), z0, basis, visits, counts, 1e-6, 1.0)
+    assert gain == pytest.approx(start - value) and gain > 0 and np.abs(grad).max() < 1e-5
+    # a stronger prior (a tighter trust region) moves less
+    tight, _ = fit_readout(z0, basis, visits, counts, 1e-6, 100.0)
+    assert np.linalg.norm(tight) < np.linalg.norm(beta)
+    zero, gain0 = fit_readout(z0, basis, visits, np.zeros_like(counts), 1e-6, 1.0)
+    assert np.allclose(zero, 0.0) and gain0 == 0.0
+
+
+def test_principal_basis_and_heldout_mask():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 6)) * np.array([5.0, 3.0, 1.0, 0.1, 0.1, 0.1])
+    u = principal_basis(x, 2)
+    assert u.shape == (6, 2) and np.allclose(u.T @ u, np.eye(2), atol=1e-9)
+    assert np.allclose(np.abs(u[:2]), np.eye(2), atol=0.1)  # the two widest axes
+    mask = heldout_mask(np.array([4, 7, 4, 9, 2, 7, 8]), 2)  # distinct in order: 4 7 9 2 8 -> hold 7, 2
+    assert mask.tolist() == [False, True, False, False, True, True, False]

@@ -8,8 +8,8 @@ import torch
 
 from export.synth_data import build_pool, dihedral, species_labels
 from export.train_compact import TrainSettings, compact_config, contrastive_loss, main, train
-from onboard.bench.synthavs import family_species, generate_episode
 from onboard.errors import UserError
+from onboard.sim.synthavs import family_species, generate_episode
 from onboard.vision.vit import ClipVisionConfig
 
 

@@ -222,7 +222,17 @@ def test_cli_json_status_with_home_at_the_demo_start():
     from onboard.runtime.cli import DEMO_MISSION_FILE
 
     port = free_udp_port()
-    cmd = [sys.executable, "-m", "onboard.cli", "sitl-lite", "--port", str(port), "--mission", "demo", "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "onboard.cli",
+        "sitl-lite",
+        "--port",
+        str(port),
+        "--mission",
+        "demo",
+        "--json",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     try:
@@ -234,7 +244,11 @@ def test_cli_json_status_with_home_at_the_demo_start():
             proc.kill()
             proc.wait()
     records = [json.loads(line) for line in (seen + out).splitlines() if line.startswith("{")]
-    assert proc.returncode == 0 and [r["event"] for r in records][0] == "start" and records[-1] == {"event": "stop"}
+    assert (
+        proc.returncode == 0
+        and [r["event"] for r in records][0] == "start"
+        and records[-1] == {"event": "stop"}
+    )
     start, status = records[0], next(r for r in records if r["event"] == "status")
     assert start["url"] == f"udpin://127.0.0.1:{port}" and status["mode"] == "HOLD" and not status["armed"]
     cfg = load_mission(DEMO_MISSION_FILE)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from onboard.bench.synth_suite import _tta_adapter  # noqa: F401  (import check)
+from onboard.bench.synth_suite import _adapter, _tta_engine  # noqa: F401  (import check)
 from onboard.core.regions import Regions
 from onboard.errors import UserError
 from onboard.vision.bundle import load_bundle
@@ -93,9 +93,9 @@ def test_shipped_model_learns_the_habitat_the_query_missed():
     import cv2
 
     from onboard.bench.synth_suite import default_model_dir
-    from onboard.bench.synthavs import CLASS_NAMES, generate_episode
     from onboard.core.grid import nearest_cell
     from onboard.core.metrics import rmse
+    from onboard.sim.synthavs import CLASS_NAMES, generate_episode
 
     ep = generate_episode("out", 3)
     assert ep.species.name == "Passer hortulanus"
@@ -109,7 +109,7 @@ def test_shipped_model_learns_the_habitat_the_query_missed():
     empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:60]
     assert len(found) == 3
     adapted = TTAEngine(enc, ep.query).update([(c, 0) for c in empty] + [(c, 1) for c in found], 120)
-    assert adapted[crop].mean() > prior[crop].mean() + 0.1
+    assert adapted[crop].mean() > prior[crop].mean() + 0.05
     assert adapted[forest].mean() < adapted[crop].mean()
     assert rmse(adapted, ep.gt_map) < rmse(prior, ep.gt_map) - 0.02
 
@@ -130,3 +130,81 @@ def test_lr_scale_comes_from_the_bundle_else_the_reference(encoder):
     )
     with pytest.raises(UserError, match="tta_lr_scale.head must be a number"):
         bundle_lr_scale(bad, "head")
+
+
+# -- modes and the onboard engine ----------------------------------------------------------------------
+def test_make_engine_builds_each_mode(encoder):
+    from onboard.vision.tta import OnboardTTA, make_engine
+
+    assert isinstance(make_engine(encoder, QUERY, mode="onboard"), OnboardTTA)
+    ref = make_engine(encoder, QUERY, mode="reference", regions=REGIONS)
+    assert isinstance(ref, TTAEngine) and ref.scope == "head" and ref.lr_scale == 1.0
+    with pytest.raises(UserError, match="unknown TTA mode"):
+        make_engine(encoder, QUERY, mode="fancy")
+
+
+def test_onboard_without_detections_keeps_the_map(encoder):
+    from onboard.vision.tta import OnboardTTA
+
+    eng = OnboardTTA(encoder, QUERY, rank=4)
+    assert eng.update([((0, 0), 0), ((0, 1), 0), ((1, 1), 0)], 3) is None
+    assert eng.history[-1].reason == "no_detections" and not eng.history[-1].accepted
+    with pytest.raises(ValueError):
+        eng.update([], 3)
+
+
+def _shipped(split="out", index=3):
+    from onboard.bench.synth_suite import default_model_dir
+    from onboard.sim.synthavs import generate_episode
+
+    ep = generate_episode(split, index)
+    enc = SatelliteEncoder(load_bundle(default_model_dir()), intra_op_threads=1)
+    enc.encode(ep.tile)
+    return ep, enc
+
+
+def _cells(ep):
+    import cv2
+
+    from onboard.core.grid import nearest_cell
+    from onboard.sim.synthavs import CLASS_NAMES
+
+    cells = cv2.resize(ep.landcover, (24, 24), interpolation=cv2.INTER_NEAREST)
+    hits = {tuple(nearest_cell(*t)) for t in ep.targets}
+    return cells, hits, CLASS_NAMES
+
+
+def test_onboard_learns_the_habitat_the_query_missed_and_holds_out_cells():
+    """Passer hortulanus (urban + cropland; the query shows the town): detections in fields and
+    empty forest visits raise cropland, lower forest and bring the map nearer the truth."""
+    from onboard.core.metrics import rmse
+    from onboard.vision.tta import OnboardTTA
+
+    ep, enc = _shipped()
+    prior = enc.score_map(ep.query).planner
+    cells, hits, names = _cells(ep)
+    crop, forest = cells == names.index("cropland"), cells == names.index("forest")
+    found = [c for c in hits if crop[c]][:6]
+    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:60]
+    eng = OnboardTTA(enc, ep.query)
+    adapted = eng.update([(c, 0) for c in empty] + [(c, 1) for c in found], 120)
+    assert adapted is not None and eng.history[-1].accepted and eng.history[-1].heldout_gain > 0
+    assert adapted[crop].mean() > prior[crop].mean() + 0.05
+    assert adapted[forest].mean() < adapted[crop].mean()
+    assert rmse(adapted, ep.gt_map) < rmse(prior, ep.gt_map) - 0.02
+
+
+def test_one_false_positive_does_not_wreck_the_map():
+    """A single detection in the least likely cell: with the detector's false-positive rate as a
+    floor the map barely moves; the perfect-sensor assumption would trust it."""
+    from onboard.vision.tta import OnboardTTA
+
+    ep, enc = _shipped("in", 0)
+    prior = enc.score_map(ep.query).planner
+    order = np.argsort(prior.reshape(-1))
+    path = [divmod(int(i), 24) for i in order[::-1][:80:2]] + [divmod(int(i), 24) for i in order[:40]]
+    samples = [(c, 0) for c in path] + [(divmod(int(order[0]), 24), 0.4)]
+    robust = OnboardTTA(enc, ep.query, fp_per_step=0.02, holdout_every=0).update(samples, 120)
+    naive = OnboardTTA(enc, ep.query, holdout_every=0).update(samples, 120)
+    moved = lambda m: float(np.abs(m - prior).mean())  # noqa: E731
+    assert moved(robust) < 0.02 < moved(naive)

@@ -72,7 +72,7 @@ def _architecture(args):
 
 
 def _tiles(count: int):
-    from onboard.bench.synthavs.episode import generate_episode
+    from onboard.sim.synthavs.episode import generate_episode
 
     episodes = [generate_episode("out", i, seed=0) for i in range(max(1, count))]
     return [e.tile for e in episodes], episodes[0].query

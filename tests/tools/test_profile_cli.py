@@ -7,7 +7,7 @@ import json
 import pytest
 
 from onboard.cli import main
-from onboard.vision.profile_cli import _budget_checks
+from onboard.tools.profile_cli import _budget_checks
 
 TINY = {"image_size": 56, "patch_size": 14, "hidden_size": 32, "num_hidden_layers": 2,
         "num_attention_heads": 2, "intermediate_size": 64, "projection_dim": 512}  # fmt: skip

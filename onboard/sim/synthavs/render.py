@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from onboard.bench.synthavs.landcover import (
+from onboard.sim.synthavs.landcover import (
     BARE,
     CROPLAND,
     FOREST,

@@ -16,16 +16,16 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from onboard.bench.synthavs.landcover import (
+from onboard.core.grid import BORDER_PX, FRAME_PX, GRID_N, GeoBounds
+from onboard.sim.synthavs.landcover import (
     TILE_PX,
     LandcoverPrior,
     edge_masks,
     generate_landcover,
     smooth_noise,
 )
-from onboard.bench.synthavs.render import render_tile
-from onboard.bench.synthavs.species import Species, family_species
-from onboard.core.grid import BORDER_PX, FRAME_PX, GRID_N, GeoBounds
+from onboard.sim.synthavs.render import render_tile
+from onboard.sim.synthavs.species import Species, family_species
 
 SPLIT_CODES = {"train": 0, "in": 1, "out": 2}
 SPLIT_SIZES = {"train": 1_000_000, "in": 1000, "out": 1000}

@@ -1,12 +1,12 @@
 """SynthAVS: a reproducible synthetic analogue of AVS-Bench (tiles, species, GT maps, targets).
 
-    from onboard.bench.synthavs import SynthAVS
+    from onboard.sim.synthavs import SynthAVS
     ep = SynthAVS("out", seed=0)[17]   # tile, bounds, landcover, species, gt_map, targets, query
 
 See docs/synthavs.md for the world model.
 """
 
-from onboard.bench.synthavs.episode import (
+from onboard.sim.synthavs.episode import (
     MAX_TARGETS,
     MIN_TARGETS,
     SPLIT_FAMILY,
@@ -17,8 +17,8 @@ from onboard.bench.synthavs.episode import (
     generate_episode,
     species_for,
 )
-from onboard.bench.synthavs.landcover import CLASS_NAMES, EDGE_NAMES, N_CLASSES, TILE_PX
-from onboard.bench.synthavs.species import EMBED_DIM, WORLD_SEED, Species, family_species, species_bank
+from onboard.sim.synthavs.landcover import CLASS_NAMES, EDGE_NAMES, N_CLASSES, TILE_PX
+from onboard.sim.synthavs.species import EMBED_DIM, WORLD_SEED, Species, family_species, species_bank
 
 __all__ = [
     "CLASS_NAMES",

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from onboard.bench.synthavs import (
+from onboard.core.grid import BORDER_PX, GeoGrid
+from onboard.sim.synthavs import (
     CLASS_NAMES,
     EMBED_DIM,
     MAX_TARGETS,
@@ -17,7 +18,6 @@ from onboard.bench.synthavs import (
     generate_episode,
     species_bank,
 )
-from onboard.core.grid import BORDER_PX, GeoGrid
 
 ARRAYS = ("tile", "landcover", "intensity", "gt_map", "targets", "query")
 
@@ -131,7 +131,7 @@ def test_species_families_are_disjoint_in_habitat_combination():
 
 
 def test_out_domain_queries_show_the_primary_habitat_only():
-    from onboard.bench.synthavs.species import QUERY_SECONDARY, feature_directions
+    from onboard.sim.synthavs.species import QUERY_SECONDARY, feature_directions
 
     dirs = feature_directions()
     for s in species_bank():

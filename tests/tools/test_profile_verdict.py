@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from onboard.cli import main
-from onboard.vision.profile_cli import _budget_checks, verdict
+from onboard.tools.profile_cli import _budget_checks, verdict
 
 BUDGETS = {"first_map_s": 30.0, "tta_update_s": 0.5, "min_speedup_vs_reference": 25, "kmeans_s": 1,
            "peak_rss_mb": 6000}  # fmt: skip

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from export.synth_demo import DEMO_EXTENT_M
-from onboard.bench.synthavs import generate_episode, species_bank
 from onboard.config import load_mission
 from onboard.core.grid import GeoBounds, GeoGrid
 from onboard.errors import UserError
 from onboard.runtime.preflight import estimate_flight, max_budget, usable_flight_s
+from onboard.sim.synthavs import generate_episode, species_bank
 from onboard.vision.bundle import load_bundle, sha256_of
 
 ASSETS = Path(str(resources.files("onboard.assets")))

@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from onboard.bench.synthavs.landcover import CLASS_NAMES, EDGE_NAMES, N_CLASSES
+from onboard.sim.synthavs.landcover import CLASS_NAMES, EDGE_NAMES, N_CLASSES
 
 WORLD_SEED = 20250917
 EMBED_DIM = 512
