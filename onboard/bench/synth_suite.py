@@ -113,7 +113,7 @@ def _tta_engine(encoder, full, ep, opts):
     import copy
 
     from onboard.vision.preprocess import preprocess_rgb
-    from onboard.vision.tta import make_engine
+    from onboard.vision.tta_onboard import make_engine
 
     kwargs = {}
     if opts.tta_scope == "full" and opts.extra.get("tta_mode", DEFAULT_TTA_MODE) == "reference":

@@ -206,7 +206,7 @@ def build_tta(
     whole encoder's weights and the tile)."""
     import torch
 
-    from onboard.vision.tta import make_engine
+    from onboard.vision.tta_onboard import make_engine
 
     engine = make_engine(encoder, query, mode=mode, scope=profile.tta.scope, fp_per_step=fp_per_step)
 

@@ -134,7 +134,7 @@ def test_lr_scale_comes_from_the_bundle_else_the_reference(encoder):
 
 # -- modes and the onboard engine ----------------------------------------------------------------------
 def test_make_engine_builds_each_mode(encoder):
-    from onboard.vision.tta import OnboardTTA, make_engine
+    from onboard.vision.tta_onboard import OnboardTTA, make_engine
 
     assert isinstance(make_engine(encoder, QUERY, mode="onboard"), OnboardTTA)
     ref = make_engine(encoder, QUERY, mode="reference", regions=REGIONS)
@@ -144,7 +144,7 @@ def test_make_engine_builds_each_mode(encoder):
 
 
 def test_onboard_without_detections_keeps_the_map(encoder):
-    from onboard.vision.tta import OnboardTTA
+    from onboard.vision.tta_onboard import OnboardTTA
 
     eng = OnboardTTA(encoder, QUERY, rank=4)
     assert eng.update([((0, 0), 0), ((0, 1), 0), ((1, 1), 0)], 3) is None
@@ -178,7 +178,7 @@ def test_onboard_learns_the_habitat_the_query_missed_and_holds_out_cells():
     """Passer hortulanus (urban + cropland; the query shows the town): detections in fields and
     empty forest visits raise cropland, lower forest and bring the map nearer the truth."""
     from onboard.core.metrics import rmse
-    from onboard.vision.tta import OnboardTTA
+    from onboard.vision.tta_onboard import OnboardTTA
 
     ep, enc = _shipped()
     prior = enc.score_map(ep.query).planner
@@ -197,7 +197,7 @@ def test_onboard_learns_the_habitat_the_query_missed_and_holds_out_cells():
 def test_one_false_positive_does_not_wreck_the_map():
     """A single detection in the least likely cell: with the detector's false-positive rate as a
     floor the map barely moves; the perfect-sensor assumption would trust it."""
-    from onboard.vision.tta import OnboardTTA
+    from onboard.vision.tta_onboard import OnboardTTA
 
     ep, enc = _shipped("in", 0)
     prior = enc.score_map(ep.query).planner
