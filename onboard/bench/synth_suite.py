@@ -17,7 +17,7 @@ import numpy as np
 from onboard.bench.episode_runner import run_episode
 from onboard.core.grid import nearest_cell
 from onboard.core.metrics import EpisodeMetrics, steps_to_first
-from onboard.core.scoremap import map_is_valid
+from onboard.core.scoremap import planner_map_problem
 from onboard.core.sppp import DEFAULT_TTA_MODE, should_trigger, tta_samples
 from onboard.errors import UserError
 from onboard.planners import make_planner
@@ -157,6 +157,6 @@ def _adapter(engine, detector: EpisodeDetector):
         new_map = engine.update(tta_samples(state.trajectory, counts), step)
         if new_map is None:  # the engine rejected its update: keep the current map
             return None
-        return new_map if map_is_valid(new_map) else None  # guard: keep the previous map
+        return new_map if planner_map_problem(new_map, state.n) is None else None  # guard: keep the map
 
     return adapt

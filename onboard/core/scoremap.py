@@ -75,23 +75,41 @@ def planner_map(grid_scores: np.ndarray) -> np.ndarray:
     return min_max_normalise(blur(grid_scores))
 
 
-def map_problem(values: np.ndarray, min_range: float = MIN_VALID_RANGE) -> str | None:
-    """Why a map must not be used (None if it is fine): not 2-D, NaN/inf, or range < min_range."""
-    values = np.asarray(values)
+def map_problem(
+    values: object, n: int | None = None, min_range: float = MIN_VALID_RANGE, unit_range: bool = False
+) -> str | None:
+    """Why a map must not be used (None if it is fine): the one map guard of the project.
+
+    Checks, in order: an array, 2-D and non-empty, `n` x `n` when n is given, numeric, no
+    NaN/inf, value range >= min_range (0: a flat map is allowed), and with unit_range values
+    within [0, 1] (a planner map is min-max normalised). The planners' input check
+    (planners/base.check_map), the TTA scheduler and the bench (`planner_map_problem`) all ask
+    here."""
+    if not isinstance(values, np.ndarray):
+        return f"not an array ({type(values).__name__})"
     if values.ndim != 2 or values.size == 0:
         return f"map must be a non-empty 2-D array, got shape {values.shape}"
+    if n is not None and values.shape != (n, n):
+        return f"shape {values.shape}, expected ({n}, {n})"
     if not np.issubdtype(values.dtype, np.number):
         return f"map has non-numeric dtype {values.dtype}"
     if not np.all(np.isfinite(values)):
         return f"map has {int(np.count_nonzero(~np.isfinite(values)))} NaN/inf values"
     spread = float(values.max() - values.min())
-    if spread < min_range:
+    if min_range > 0 and spread < min_range:
         return f"map collapsed: value range {spread:.3g} < {min_range:.3g}"
+    if unit_range and (values.min() < -1e-6 or values.max() > 1 + 1e-6):
+        return f"values outside [0, 1] ({values.min():.3g}..{values.max():.3g})"
     return None
 
 
+def planner_map_problem(values: object, n: int) -> str | None:
+    """Why a new map may not replace the planner map (TTA in the flight and the bench alike)."""
+    return map_problem(values, n, unit_range=True)
+
+
 def map_is_valid(values: np.ndarray, min_range: float = MIN_VALID_RANGE) -> bool:
-    return map_problem(values, min_range) is None
+    return map_problem(np.asarray(values), min_range=min_range) is None
 
 
 @dataclass(frozen=True)
@@ -120,4 +138,4 @@ class ScoreMap:
 
     def problem(self, min_range: float = MIN_VALID_RANGE) -> str | None:
         """Checks the raw probabilities (the planner map is min-max scaled, so its range says nothing)."""
-        return map_problem(self.probabilities, min_range)
+        return map_problem(self.probabilities, min_range=min_range)

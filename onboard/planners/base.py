@@ -12,6 +12,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from onboard.core.episode import Cell, EpisodeState
+from onboard.core.scoremap import map_problem
 
 
 class Planner(ABC):
@@ -35,11 +36,12 @@ class Planner(ABC):
 
 
 def check_map(score_map: np.ndarray | None, n: int) -> np.ndarray:
+    """A planner's input map as float64, or ValueError saying why it is unusable (the shared guard,
+    onboard/core/scoremap.map_problem; a flat map is allowed)."""
     if score_map is None:
         raise ValueError("this planner needs a score map")
     arr = np.asarray(score_map, dtype=np.float64)
-    if arr.shape != (n, n):
-        raise ValueError(f"score map must be {n}x{n}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("score map contains NaN or inf")
+    why = map_problem(arr, n, min_range=0.0)
+    if why is not None:
+        raise ValueError(f"score map unusable: {why}")
     return arr

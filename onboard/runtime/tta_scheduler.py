@@ -24,26 +24,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from onboard.core.scoremap import map_problem
+from onboard.core.scoremap import planner_map_problem
+from onboard.core.sppp import Sample, should_trigger
 
-Sample = tuple[tuple[int, int], int]  # (cell, new targets found on the step that reached it)
 MapUpdate = Callable[[list[Sample], int], "np.ndarray | None"]  # None: rejected, keep the map
 Log = Callable[..., None]
-
-
-def check_planner_map(m: object, n: int = 24) -> str | None:
-    """Why a map may not replace the planner map (None if it may): the shared score-map guard
-    (NaN/inf, collapsed range) plus what the planner needs (n x n, min-max range [0, 1])."""
-    if not isinstance(m, np.ndarray):
-        return f"not an array ({type(m).__name__})"
-    if m.shape != (n, n):
-        return f"shape {m.shape}, expected ({n}, {n})"
-    why = map_problem(m)
-    if why is not None:
-        return why
-    if m.min() < -1e-6 or m.max() > 1 + 1e-6:
-        return f"values outside [0, 1] ({m.min():.3g}..{m.max():.3g})"
-    return None
 
 
 @dataclass
@@ -109,13 +94,14 @@ class TTAScheduler:
         on_positive: bool = True,
         n: int = 24,
         last_submit_step: int = 0,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.update, self.period_steps, self.deadline_s = update, period_steps, deadline_s
         self.on_positive, self.n, self.log = on_positive, n, log
         self.stats = TTAStats()
+        self.clock = clock  # real seconds: deadlines bound compute (injected: tests run a fake one)
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tta-worker")
         self._running: asyncio.Future | None = None
-        self._job: _Job | None = None
         self._ready: tuple[_Job, np.ndarray] | None = None
         self._deferred = False
         self._next_id = 0
@@ -127,7 +113,9 @@ class TTAScheduler:
 
     def on_step(self, step: int, samples: Sequence[Sample], positive: bool) -> None:
         """Called after every step's measurement: submit an update if one is due."""
-        due = (positive and self.on_positive) or step - self.last_submit_step >= self.period_steps
+        due = should_trigger(
+            step, int(positive and self.on_positive), self.last_submit_step, self.period_steps
+        )
         if not (due or self._deferred):
             return
         if self.busy:
@@ -145,13 +133,13 @@ class TTAScheduler:
         hold the GIL for 100+ ms and would show up as loop lag mid-flight. Returns its latency in
         seconds, or None if it raised (logged; in-flight updates will then fall back).
         """
-        t0 = time.perf_counter()
+        t0 = self.clock()
         try:
             self._executor.submit(self.update, [(cell, 0)], 0).result()
         except Exception as exc:
             self.log("tta_warmup_failed", error=f"{type(exc).__name__}: {exc}"[:200])
             return None
-        latency = time.perf_counter() - t0
+        latency = self.clock() - t0
         self.log("tta_warmup", latency_s=round(latency, 4), deadline_s=self.deadline_s,
                  over_deadline=latency > self.deadline_s)  # fmt: skip
         return latency
@@ -175,7 +163,7 @@ class TTAScheduler:
     # internals -------------------------------------------------------------------------------
     def _submit(self, step: int, samples: list[Sample]) -> None:
         loop = asyncio.get_running_loop()
-        job = _Job(self._next_id, step, len(samples), time.perf_counter())
+        job = _Job(self._next_id, step, len(samples), self.clock())
         self._next_id += 1
         self._deferred = False
         self.last_submit_step = step
@@ -184,7 +172,7 @@ class TTAScheduler:
         fut = loop.run_in_executor(self._executor, self.update, samples, step)
         job.deadline_handle = loop.call_later(self.deadline_s, self._on_deadline, job, fut)
         fut.add_done_callback(lambda f: self._on_done(job, f))
-        self._running, self._job = fut, job
+        self._running = fut
 
     def _fallback(self, job: _Job, reason: str, latency_s: float, detail: str = "") -> None:
         self.stats.fallbacks += 1
@@ -195,11 +183,11 @@ class TTAScheduler:
     def _on_deadline(self, job: _Job, fut: asyncio.Future) -> None:
         if not fut.done():
             job.missed_deadline = True
-            self._fallback(job, "deadline", time.perf_counter() - job.t_submit,
+            self._fallback(job, "deadline", self.clock() - job.t_submit,
                            f"no result within {self.deadline_s:g} s; last corrected map kept")  # fmt: skip
 
     def _on_done(self, job: _Job, fut: asyncio.Future) -> None:
-        latency = time.perf_counter() - job.t_submit
+        latency = self.clock() - job.t_submit
         if job.deadline_handle is not None:
             job.deadline_handle.cancel()
         if fut.cancelled():
@@ -221,7 +209,7 @@ class TTAScheduler:
             self.stats.latencies_s.append(latency)
             self.log("tta_rejected", job=job.id, step=job.step, latency_s=round(latency, 4))
             return
-        why = check_planner_map(result, self.n)
+        why = planner_map_problem(result, self.n)
         if why is not None:
             self._fallback(job, "guard", latency, why)
             return
