@@ -2,11 +2,34 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import typing
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from onboard.cli import main
-from onboard.config import ConfigError, load_mission, load_profile
+from onboard.config import (
+    PLANNER_NAMES,
+    CameraConfig,
+    ConfigError,
+    DetectionsConfig,
+    FlightConfig,
+    GcsConfig,
+    LiveMapConfig,
+    MissionConfig,
+    SafetyConfig,
+    ScenarioConfig,
+    SimConfig,
+    TTAConfig,
+    load_mission,
+    load_profile,
+    parse_mission,
+)
+from onboard.config_yaml import _Section, field_rule, read_dataclass, rule
+from onboard.core.grid import FRAME_PX, GRID_N
 
 GOOD = """\
 name: field-test
@@ -57,21 +80,27 @@ def test_scenario_mission_needs_no_area(mission_dir):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (("budget: 128", "budget: -3"), "mission.yaml: budget: must be a positive integer, got -3"),
-        (("budget: 128", "budget: many"), "mission.yaml: budget: must be a positive integer, got 'many'"),
-        (("planner: lawnmower", "planner: astar"), "mission.yaml: planner: must be one of lawnmower, is, greedy"),
-        (("altitude_m: 50", "altitude_m: 500"), "mission.yaml: flight.altitude_m: must be <= safety.max_altitude_m"),
-        (("speed_m_s: 8", "speed_m_s: .nan"), "mission.yaml: flight.speed_m_s: must be a finite number"),
-        (("min_lat: -33.81", "min_lat: -33.70"), "mission.yaml: area.bounds.max_lat: need -90 <= min_lat < max_lat"),
-        (("query.npy", "missing.npy"), "mission.yaml: query.embedding: file not found"),
-        (("tta: {period_steps: 10}", "tta: {period_step: 10}"), "mission.yaml: tta.period_step: unknown key"),
-        (("[300.5, 40]", "[300.5, 900]"), "mission.yaml: sim.targets: must be a list of [row, col]"),
-        (("battery_reserve_pct: 25", "battery_reserve_pct: 120"), "mission.yaml: safety.battery_reserve_pct: must be <= 100"),
-        (("  embedding: query.npy", "  embedding: query.npy\n  text: a bird"), "mission.yaml: query.embedding: give exactly one"),
-        (("flight: {altitude_m: 50, speed_m_s: 8}", "flight: [1, 2]"), "mission.yaml: flight: must be a mapping"),
-        (("name: field-test", "name: [unclosed"), "mission.yaml: invalid YAML at line 2, column"),
+        (("budget: 128", "budget: -3"), "budget: must be a positive integer, got -3"),
+        (("budget: 128", "budget: many"), "budget: must be a positive integer, got 'many'"),
+        (("planner: lawnmower", "planner: astar"), "planner: must be one of lawnmower, is, greedy"),
+        (("altitude_m: 50", "altitude_m: 500"), "flight.altitude_m: must be <= safety.max_altitude_m"),
+        (("speed_m_s: 8", "speed_m_s: .nan"), "flight.speed_m_s: must be a finite number"),
+        (("min_lat: -33.81", "min_lat: -33.70"), "area.bounds.max_lat: need -90 <= min_lat < max_lat"),
+        (("query.npy", "missing.npy"), "query.embedding: file not found"),
+        (("tta: {period_steps: 10}", "tta: {period_step: 10}"), "tta.period_step: unknown key"),
+        (("[300.5, 40]", "[300.5, 900]"), "sim.targets: must be a list of [row, col]"),
+        (
+            ("battery_reserve_pct: 25", "battery_reserve_pct: 120"),
+            "safety.battery_reserve_pct: must be <= 100",
+        ),
+        (
+            ("  embedding: query.npy", "  embedding: query.npy\n  text: a bird"),
+            "query.embedding: give exactly one",
+        ),
+        (("flight: {altitude_m: 50, speed_m_s: 8}", "flight: [1, 2]"), "flight: must be a mapping"),
+        (("name: field-test", "name: [unclosed"), "invalid YAML at line 2, column"),
     ],
-)  # fmt: skip
+)
 def test_malformed_mission_gives_one_line_naming_the_field(mission_dir, change, message):
     old, new = change
     assert old in GOOD
@@ -79,7 +108,7 @@ def test_malformed_mission_gives_one_line_naming_the_field(mission_dir, change, 
     with pytest.raises(ConfigError) as info:
         load_mission(path)
     text = str(info.value)
-    assert text.startswith(message) and "\n" not in text
+    assert text.startswith(f"mission.yaml: {message}") and "\n" not in text
 
 
 def test_top_level_must_be_a_mapping(mission_dir):
@@ -107,3 +136,145 @@ def test_default_profile_and_bad_profiles(tmp_path):
     bad.write_text("name: x\ntta: {deadline_s: 0}\n")
     with pytest.raises(ConfigError, match=r"^bad.yaml: tta.deadline_s: must be > 0.0, got 0$"):
         load_profile(bad)
+
+
+# --------------------------------------------------------------------------------------------
+# Defaults and bounds live once, on the dataclass fields (config_yaml.read_dataclass reads them)
+# --------------------------------------------------------------------------------------------
+SECTIONS = {
+    "flight": FlightConfig,
+    "tta": TTAConfig,
+    "safety": SafetyConfig,
+    "detections": DetectionsConfig,
+    "detections.camera": CameraConfig,
+    "sim": SimConfig,
+    "gcs": GcsConfig,
+    "live_map": LiveMapConfig,
+}
+MINIMAL = {"scenario": {"synthavs": {}}}
+
+
+def _with(path: str, key: str, value: object) -> dict:
+    data = copy.deepcopy(MINIMAL)
+    section = data
+    for part in path.split("."):
+        section = section.setdefault(part, {})
+    section[key] = value
+    return data
+
+
+def _bounded_fields():
+    """(section, key, rule, int or float) for every field with a bound."""
+    for path, cls in SECTIONS.items():
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            r = field_rule(f)
+            if any(b is not None for b in (r.gt, r.ge, r.le)):
+                yield path, f.name, r, int if "int" in str(hints[f.name]) else float
+
+
+def test_an_empty_mission_takes_every_default_from_the_dataclasses():
+    cfg = parse_mission(MINIMAL, "m.yaml", Path("."))
+    for path, cls in SECTIONS.items():
+        section = cfg
+        for part in path.split("."):
+            section = getattr(section, part)
+        assert section == cls(), path
+    assert cfg.scenario == ScenarioConfig()
+    defaults = MissionConfig(name="m", area=None, query=cfg.query, bundle=None)
+    for name in ("planner", "budget", "seed", "profile", "start_cell", "gt_map"):
+        assert getattr(cfg, name) == getattr(defaults, name), name
+
+
+def parse_error(data: dict) -> str:
+    with pytest.raises(ConfigError) as info:
+        parse_mission(data, "m.yaml", Path("."))
+    text = str(info.value)
+    assert "\n" not in text
+    return text
+
+
+def test_bounds_from_field_metadata_are_enforced_with_one_line_naming_the_key():
+    checked = 0
+    for path, key, r, kind in _bounded_fields():
+        where = f"m.yaml: {path}.{key}: must be "
+        if r.gt is not None:  # the open bound itself is refused
+            assert parse_error(_with(path, key, kind(r.gt))).startswith(where)
+            checked += 1
+        if r.ge is not None:  # the closed bound is allowed, just below it is not
+            parse_mission(_with(path, key, kind(r.ge)), "m.yaml", Path("."))
+            below = r.ge - 1 if kind is int else r.ge - 0.05
+            text = parse_error(_with(path, key, below))
+            assert text.startswith(where) and (kind is int or f"must be >= {r.ge}, got" in text), text
+            checked += 1
+        if r.le is not None:
+            parse_mission(_with(path, key, kind(r.le)), "m.yaml", Path("."))
+            text = parse_error(_with(path, key, kind(r.le) + 1))
+            assert text.startswith(where) and (kind is int or f"must be <= {r.le}, got" in text), text
+            checked += 1
+    assert checked >= 30  # every bound of every section
+
+
+@pytest.mark.parametrize(
+    ("path", "key", "value", "message"),
+    [
+        ("detections", "udp_port", 70000, "detections.udp_port: must be a port number 1..65535, got 70000"),
+        ("live_map", "port", 0, "live_map.port: must be a port number 1..65535, got 0"),
+        ("tta", "period_steps", 0, "tta.period_steps: must be a positive integer, got 0"),
+        ("scenario.synthavs", "index", -1, "scenario.synthavs.index: must be a non-negative integer, got -1"),
+        ("scenario.synthavs", "seed", 1.5, "scenario.synthavs.seed: must be an integer, got 1.5"),
+        ("live_map", "host", "example.org", "live_map.host: must be an IP address"),
+        ("live_map", "token", "short", "live_map.token: must be at least 8 characters"),
+        ("tta", "mode", "fast", "tta.mode: must be one of onboard, reference, got 'fast'"),
+        ("gcs", "enabled", "yes", "gcs.enabled: must be true or false, got 'yes'"),
+    ],
+)
+def test_integer_kinds_choices_and_checks_from_metadata(path, key, value, message):
+    with pytest.raises(ConfigError) as info:
+        parse_mission(_with(path, key, value), "m.yaml", Path("."))
+    assert str(info.value).startswith(f"m.yaml: {message}") and "\n" not in str(info.value)
+
+
+def test_planner_choices_are_the_planner_registry():
+    from onboard.planners import PLANNERS
+
+    assert tuple(PLANNERS) == PLANNER_NAMES
+    planner = next(f for f in dataclasses.fields(MissionConfig) if f.name == "planner")
+    assert field_rule(planner).choices == PLANNER_NAMES
+
+
+def test_start_cell_and_targets_are_bounded_by_the_grid_constants():
+    with pytest.raises(ConfigError, match=rf"start_cell: must lie in the {GRID_N}x{GRID_N} grid"):
+        parse_mission({**MINIMAL, "start_cell": [0, GRID_N]}, "m.yaml", Path("."))
+    assert parse_mission({**MINIMAL, "start_cell": [0, GRID_N - 1]}, "m.yaml", Path(".")).start_cell == (
+        0,
+        GRID_N - 1,
+    )
+    with pytest.raises(ConfigError, match=rf"sim.targets: .* in 0..{FRAME_PX - 1}$"):
+        parse_mission(_with("sim", "targets", [[0, FRAME_PX]]), "m.yaml", Path("."))
+
+
+def test_rule_and_read_dataclass_directly():
+    @dataclasses.dataclass(frozen=True)
+    class Demo:
+        n: int = dataclasses.field(default=3, metadata=rule(ge=2, le=9))
+        x: float | None = dataclasses.field(default=None, metadata=rule(gt=0))
+        s: str = "a"
+
+    s = _Section({"n": 9, "x": 0.5}, "d.yaml")
+    assert read_dataclass(Demo, s, Path(".")) == Demo(n=9, x=0.5)
+    assert s.used == {"n", "x", "s"}
+    with pytest.raises(ConfigError, match=r"^d.yaml: n: must be an integer in 2..9, got 1$"):
+        read_dataclass(Demo, _Section({"n": 1}, "d.yaml"), Path("."))
+    with pytest.raises(ConfigError, match=r"^d.yaml: q: unknown key"):
+        read_dataclass(Demo, _Section({"q": 1}, "d.yaml"), Path("."))
+    with pytest.raises(ValueError, match="gt or ge"):
+        rule(gt=0, ge=0)
+
+
+def test_section_num_returns_a_float_or_none_as_asked():
+    s = _Section({"a": 2, "b": None}, "d.yaml")
+    assert s.num("a", 1.0) == 2.0 and isinstance(s.num("a", 1.0), float)
+    assert s.num("b", 1.5) == 1.5 and s.num("b") is None
+    with pytest.raises(ConfigError, match=r"^d.yaml: b: is required$"):
+        s.num("b", required=True)
