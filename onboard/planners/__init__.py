@@ -9,12 +9,14 @@ from onboard.planners.greedy import GreedyPlanner
 from onboard.planners.info_surfing import InformationSurfingPlanner
 from onboard.planners.lawnmower import LawnmowerPlanner
 from onboard.planners.lookahead import LookaheadPlanner
+from onboard.planners.rl import RLPlanner
 
 PLANNERS: dict[str, Callable[[], Planner]] = {
     "lawnmower": LawnmowerPlanner,
     "is": InformationSurfingPlanner,
     "greedy": GreedyPlanner,
     "lookahead": LookaheadPlanner,
+    "rl": RLPlanner,
 }
 
 
