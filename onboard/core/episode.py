@@ -6,6 +6,7 @@ Pure logic. The start cell is observed at t=0 (targets there count as found at s
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,7 +20,7 @@ MOVES_4: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left
 MOVES_8: tuple[Cell, ...] = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 
-def validate_targets(targets) -> np.ndarray:
+def validate_targets(targets: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
     arr = np.asarray(targets, dtype=float).reshape(-1, 2) if len(targets) else np.zeros((0, 2))
     if not np.all(np.isfinite(arr)):
         raise ValueError("target positions must be finite numbers")
@@ -57,10 +58,10 @@ class EpisodeState:
         for t, (row, col) in enumerate(self.targets):
             for cell in observing_cells(row, col, self.n, border=self.border_px):
                 self._seen_by.setdefault(cell, []).append(t)
-        self.trajectory = [tuple(self.start)]
+        self.trajectory = [(r, c)]  # a tuple, whatever sequence the caller gave
         self._counts = np.zeros((self.n, self.n), dtype=np.int32)
-        self._counts[tuple(self.start)] += 1
-        self.new_per_step = [self._observe(tuple(self.start))]
+        self._counts[r, c] += 1
+        self.new_per_step = [self._observe((r, c))]
 
     # ---------------------------------------------------------------------------------------
     @property
@@ -105,4 +106,5 @@ class EpisodeState:
 
     # ---------------------------------------------------------------------------------------
     def visit_counts(self) -> np.ndarray:
-        return self._counts.copy()
+        counts: np.ndarray = self._counts.copy()
+        return counts

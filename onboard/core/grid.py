@@ -8,6 +8,7 @@ Geodesy goes through pyproj (no hand-written formulas).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
@@ -67,7 +68,7 @@ class GeoBounds:
             raise ValueError(f"need -180 <= min_lon < max_lon <= 180, got {self.min_lon}, {self.max_lon}")
 
     @classmethod
-    def from_dict(cls, d: dict) -> GeoBounds:
+    def from_dict(cls, d: Mapping[str, float]) -> GeoBounds:
         return cls(float(d["min_lat"]), float(d["max_lat"]), float(d["min_lon"]), float(d["max_lon"]))
 
     @property

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from onboard.core.episode import EpisodeState
 from onboard.core.grid import BORDER_PX, FRAME_PX, GRID_N, cell_of_pixel
 from onboard.core.sensor import observed_mask
 
@@ -39,7 +40,7 @@ class EpisodeMetrics:
     bound_frac: float | None = None  # avs-gt: found fraction of the path-free bound (top B+1 cells)
 
 
-def episode_metrics(state, initial_map: np.ndarray | None = None) -> EpisodeMetrics:
+def episode_metrics(state: EpisodeState, initial_map: np.ndarray | None = None) -> EpisodeMetrics:
     """Metrics of a finished EpisodeState (see onboard.core.episode)."""
     total = len(state.targets)
     found = len(state.found)
@@ -53,7 +54,9 @@ def episode_metrics(state, initial_map: np.ndarray | None = None) -> EpisodeMetr
     )
 
 
-def explored_fraction(cells, n: int = GRID_N, frame_px: int = FRAME_PX, border: int = BORDER_PX) -> float:
+def explored_fraction(
+    cells: Iterable[Sequence[int]], n: int = GRID_N, frame_px: int = FRAME_PX, border: int = BORDER_PX
+) -> float:
     """Observed free pixels / free pixels of the frame: the obstacle border (never observed) is
     left out of both, as the reference divides covered free pixels by free pixels."""
     if not 0 <= 2 * border < frame_px:
@@ -90,7 +93,7 @@ def rmse(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.sqrt(np.mean((pred - truth) ** 2)))
 
 
-def _mean(values: list[float]) -> float | None:
+def _mean(values: Sequence[float | None]) -> float | None:
     vals = [v for v in values if v is not None and not math.isnan(v)]
     return float(np.mean(vals)) if vals else None
 
@@ -109,7 +112,7 @@ def bottom_mean(found: np.ndarray, quality: np.ndarray, frac: float) -> float | 
     return float(f[idx].mean())
 
 
-def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict:
+def aggregate(episodes: Sequence[EpisodeMetrics]) -> dict[str, float | int | None]:
     """Bench figures in percent (found, bottom 5 % / 2 %, explored) plus means."""
     if not episodes:
         raise ValueError("no episodes to aggregate")

@@ -11,10 +11,12 @@ kneedle rule is kneed 0.8.5's, the version the reference pins).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 MIN_INERTIA_DROP = 0.15
 MIN_SILHOUETTE = 0.15
@@ -49,7 +51,8 @@ def pairwise_distances(x: np.ndarray) -> np.ndarray:
     sq = (x * x).sum(1)
     d2 = np.maximum(sq[:, None] + sq[None, :] - 2.0 * x @ x.T, 0.0)
     np.fill_diagonal(d2, 0.0)
-    return np.sqrt(d2)
+    dist: np.ndarray = np.sqrt(d2)
+    return dist
 
 
 def silhouette(dist: np.ndarray, labels: np.ndarray) -> float:
@@ -70,13 +73,13 @@ def silhouette(dist: np.ndarray, labels: np.ndarray) -> float:
     return float(s.mean())
 
 
-def _local_extrema(y: np.ndarray, comparator) -> np.ndarray:
+def _local_extrema(y: np.ndarray, comparator: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
     prev = np.concatenate([y[:1], y[:-1]])
     nxt = np.concatenate([y[1:], y[-1:]])
     return np.nonzero(comparator(y, prev) & comparator(y, nxt))[0]
 
 
-def kneedle_elbow(x, y, sensitivity: float = 1.0) -> float | None:
+def kneedle_elbow(x: ArrayLike, y: ArrayLike, sensitivity: float = 1.0) -> float | None:
     """The Kneedle elbow of a convex, decreasing curve, as kneed 0.8.5's offline KneeLocator
     (the version the reference pins); None if none.
 

@@ -7,6 +7,8 @@ never found. A target is found when its pixel has been observed.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
+
 import numpy as np
 
 from onboard.core.grid import BORDER_PX, FRAME_PX, GRID_N, SENSOR_HALF_PX, cell_centres_px
@@ -51,10 +53,10 @@ def observing_cells(
     return [(int(a), int(b)) for a in rows for b in cols]
 
 
-def observed_mask(cells, n: int = GRID_N, frame_px: int = FRAME_PX) -> np.ndarray:
+def observed_mask(cells: Iterable[Sequence[int]], n: int = GRID_N, frame_px: int = FRAME_PX) -> np.ndarray:
     """Boolean frame mask of every pixel observed from the given cells."""
     mask = np.zeros((frame_px, frame_px), dtype=bool)
-    for cell in set(map(tuple, cells)):
-        rs, cs = sensor_window(cell, n, frame_px)
+    for row, col in set(map(tuple, cells)):
+        rs, cs = sensor_window((row, col), n, frame_px)
         mask[rs, cs] = True
     return mask

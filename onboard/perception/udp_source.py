@@ -17,6 +17,7 @@ import errno
 import json
 import math
 import socket
+from typing import Any
 
 from onboard.config import CameraConfig
 from onboard.errors import UserError
@@ -25,6 +26,10 @@ from onboard.perception.georef import pixel_to_latlon
 from onboard.vehicle.base import Telemetry
 
 MAX_PENDING = 10_000  # bound the buffer if nobody collects (oldest dropped)
+BIND_ERRORS = {
+    errno.EADDRINUSE: "is already in use by another process",
+    errno.EACCES: "is not allowed for this user",
+}
 
 
 def _finite(x: object) -> float:
@@ -53,11 +58,10 @@ def parse_detection_line(line: str, camera: CameraConfig) -> Detection:
             if not isinstance(cam, dict):
                 raise ValueError("camera must be an object")
             camera = CameraConfig(**{k: _finite(cam.get(k)) for k in ("fx", "fy", "cx", "cy")})
-        rpy = tuple(_finite(pose.get(k, 0.0)) for k in ("roll_deg", "pitch_deg", "yaw_deg"))
-        ll = pixel_to_latlon(
-            _finite(pixel[0]), _finite(pixel[1]), camera,
-            _finite(pose.get("lat")), _finite(pose.get("lon")), _finite(pose.get("rel_alt_m")), rpy,
-        )  # fmt: skip
+        roll, pitch, yaw = (_finite(pose.get(k, 0.0)) for k in ("roll_deg", "pitch_deg", "yaw_deg"))
+        u, v = _finite(pixel[0]), _finite(pixel[1])
+        at = {k: _finite(pose.get(k)) for k in ("lat", "lon", "rel_alt_m")}
+        ll = pixel_to_latlon(u, v, camera, at["lat"], at["lon"], at["rel_alt_m"], (roll, pitch, yaw))
         if ll is None:
             raise ValueError("pixel ray does not reach the ground")
         lat, lon = ll
@@ -70,7 +74,7 @@ class _Protocol(asyncio.DatagramProtocol):
     def __init__(self, source: UdpDetectionSource) -> None:
         self.source = source
 
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         self.source.feed(data)
 
 
@@ -97,8 +101,7 @@ class UdpDetectionSource(DetectionSource):
             sock.bind((self.host, self.port))
         except OSError as exc:
             sock.close()
-            why = {errno.EADDRINUSE: "is already in use by another process",
-                   errno.EACCES: "is not allowed for this user"}.get(exc.errno, f"cannot be bound ({exc.strerror or exc})")  # fmt: skip
+            why = BIND_ERRORS.get(exc.errno or 0, f"cannot be bound ({exc.strerror or exc})")
             raise UserError(
                 f"detections.udp_port: UDP port {self.port} on {self.host} {why}; stop that process or "
                 "choose another detections.udp_port"

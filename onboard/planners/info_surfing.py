@@ -20,6 +20,8 @@ move from a seeded RNG.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -33,7 +35,8 @@ VISIT_DECAY = 0.05
 
 
 def _max_pool(a: np.ndarray, k: int, stride: int) -> np.ndarray:
-    return sliding_window_view(a, (k, k))[::stride, ::stride].max(axis=(-1, -2))
+    pooled: np.ndarray = sliding_window_view(a, (k, k))[::stride, ::stride].max(axis=(-1, -2))
+    return pooled
 
 
 def surf_maps(window: np.ndarray) -> np.ndarray:
@@ -42,7 +45,8 @@ def surf_maps(window: np.ndarray) -> np.ndarray:
     m2 = _max_pool(window, 3, 1)[HALF - 2 : HALF + 1, HALF - 2 : HALF + 1]  # 9x9 -> centre 3x3
     m3 = _max_pool(window, 6, 1)[1:4, 1:4]  # 6x6 -> rows/cols 1..3
     m4 = _max_pool(window, 5, 3)  # 3x3
-    return 0.25 * (m1 + m2 + m3 + m4)
+    averaged: np.ndarray = 0.25 * (m1 + m2 + m3 + m4)
+    return averaged
 
 
 def local_window(info: np.ndarray, cell: Cell) -> np.ndarray:
@@ -50,7 +54,7 @@ def local_window(info: np.ndarray, cell: Cell) -> np.ndarray:
     padded = np.zeros((n + 2 * HALF, n + 2 * HALF))
     padded[HALF : HALF + n, HALF : HALF + n] = info
     r, c = cell
-    win = padded[r : r + WINDOW, c : c + WINDOW].copy()
+    win: np.ndarray = padded[r : r + WINDOW, c : c + WINDOW].copy()
     win[win < ZERO_BELOW] = 0.0
     return win
 
@@ -62,12 +66,13 @@ _EDGES = ((0, 1), (2, 1), (1, 0), (1, 2))
 
 
 def _surf_value(win: np.ndarray, i: int, j: int) -> float:
-    return 0.25 * (
+    value: float = 0.25 * (
         win[HALF - 1 + i, HALF - 1 + j]
         + win[HALF - 2 + i : HALF + 1 + i, HALF - 2 + j : HALF + 1 + j].max()
         + win[1 + i : 7 + i, 1 + j : 7 + j].max()
         + win[3 * i : 3 * i + 5, 3 * j : 3 * j + 5].max()
     )
+    return value
 
 
 def surf_gradient(info: np.ndarray, cell: Cell) -> np.ndarray:
@@ -140,10 +145,10 @@ class InformationSurfingPlanner(Planner):
             return (-prev[0], -prev[1])
         # No previous move (step 0) and nothing above "stay" stays in the grid: the reference
         # would leave the grid here; take the best-ranked in-grid move instead.
-        ranking = action_ranking(g) if g.any() else range(1, len(ACTIONS))
+        order: Sequence[int] = action_ranking(g) if g.any() else range(1, len(ACTIONS))
         r, c = state.position
         return next(
-            ACTIONS[i] for i in ranking if i != STAY and state.in_grid((r + ACTIONS[i][0], c + ACTIONS[i][1]))
+            ACTIONS[i] for i in order if i != STAY and state.in_grid((r + ACTIONS[i][0], c + ACTIONS[i][1]))
         )
 
     def next_cell(self, state: EpisodeState) -> Cell:

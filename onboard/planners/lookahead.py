@@ -60,7 +60,7 @@ def reach_kernel(n: int, reach: float) -> np.ndarray:
     """(n*n, n*n) exp(-manhattan / reach) between cells (read-only, shared)."""
     rr, cc = np.divmod(np.arange(n * n), n)
     dist = np.abs(rr[:, None] - rr[None, :]) + np.abs(cc[:, None] - cc[None, :])
-    k = np.exp(-dist / reach)
+    k: np.ndarray = np.exp(-dist / reach)
     k.flags.writeable = False
     return k
 
@@ -107,7 +107,8 @@ class LookaheadPlanner(Planner):
 
     def residual(self, state: EpisodeState) -> np.ndarray:
         """Flat expected value left in each cell after the visits so far."""
-        return self.value * self.decay ** state.visit_counts().ravel()
+        left: np.ndarray = self.value * self.decay ** state.visit_counts().ravel()
+        return left
 
     def next_cell(self, state: EpisodeState) -> Cell:
         first = self.best_first_move(state)

@@ -6,7 +6,9 @@ import argparse
 import json
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from onboard.errors import UserError
 from onboard.vehicle.sitl_lite.model import COMMAND_NAMES
@@ -21,10 +23,10 @@ class _Help(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpF
     def _get_help_string(self, action: argparse.Action) -> str:
         if action.default in (None, False, []) or "default" in (action.help or ""):
             return action.help or ""
-        return super()._get_help_string(action)
+        return super()._get_help_string(action) or ""
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "sitl-lite",
         help="PX4-compatible MAVLink test vehicle (dry-run the MAVLink path without PX4)",
@@ -145,7 +147,7 @@ def mission_home(mission: str) -> tuple[float, float, float]:
     return lat, lon, PX4_SITL_HOME[2]
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     if args.mission is not None:
         home = mission_home(args.mission)
     else:
@@ -159,12 +161,17 @@ def run(args) -> int:
     params = {} if args.takeoff_alt is None else {"MIS_TAKEOFF_ALT": args.takeoff_alt}
     try:
         refused = [resolve_command(c) for c in args.refuse]
-        out = _json_out if args.json else _print
-        say = (lambda text: _json_out({"event": "text", "text": text})) if args.json else _print
-        gcs = ((lambda sev, text: _json_out({"event": "gcs_text", "severity": sev, "text": text})) if args.json
-               else (lambda sev, text: _print(f"ground station <- companion [{sev}] {text}")))  # fmt: skip
-        sitl = SitlLite(args.port, home=home, speedup=args.speedup, params=params, log=say,
-                        ready_after_s=args.ready_after, on_gcs_text=gcs)  # fmt: skip
+        out: Callable[[Any], None] = _json_out if args.json else _print
+        say, gcs = (_json_text, _json_gcs_text) if args.json else (_print, _print_gcs_text)
+        sitl = SitlLite(
+            args.port,
+            home=home,
+            speedup=args.speedup,
+            params=params,
+            log=say,
+            ready_after_s=args.ready_after,
+            on_gcs_text=gcs,
+        )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     with sitl:
@@ -181,13 +188,19 @@ def run(args) -> int:
             sitl.drain_battery(args.drain)
         speed = "" if args.speedup == 1.0 else f" --speedup {args.speedup:g}"
         url = f"udpin://127.0.0.1:{args.port}"
+        local_port = sitl.local_port
         if args.json:
-            out({"event": "start", "home": list(home), "url": url, "speedup": args.speedup,
-                 "endurance_min": args.endurance_min, "local_port": sitl.link.local_port})  # fmt: skip
+            start = {
+                "home": list(home),
+                "url": url,
+                "speedup": args.speedup,
+                "endurance_min": args.endurance_min,
+            }
+            out({"event": "start", **start, "local_port": local_port})
         else:
             out(
                 f"sitl-lite: PX4-compatible vehicle at {home[0]:.6f},{home[1]:.6f} sending to udp 127.0.0.1:{args.port} "
-                f"(from port {sitl.link.local_port}), speed-up x{args.speedup:g}, battery {args.endurance_min:g} min. "
+                f"(from port {local_port}), speed-up x{args.speedup:g}, battery {args.endurance_min:g} min. "
                 f"Fly it with: searchtta run --vehicle {url}{speed}. Ctrl-C stops."
             )
         try:
@@ -213,9 +226,21 @@ def run(args) -> int:
 STATUS_KEYS = ("sim_time_s", "mode", "armed", "in_air", "lat", "lon", "rel_alt_m", "speed_m_s", "battery_pct")
 
 
-def _json_out(record: dict) -> None:
+def _json_out(record: dict[str, Any]) -> None:
     print(json.dumps(record), flush=True)
 
 
 def _print(text: str) -> None:
     print(text, flush=True)
+
+
+def _json_text(text: str) -> None:
+    _json_out({"event": "text", "text": text})
+
+
+def _json_gcs_text(severity: str, text: str) -> None:
+    _json_out({"event": "gcs_text", "severity": severity, "text": text})
+
+
+def _print_gcs_text(severity: str, text: str) -> None:
+    _print(f"ground station <- companion [{severity}] {text}")

@@ -10,13 +10,19 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
+from onboard.vehicle.sitl_lite.mav_message import MavMessage
+
 KINDS = ("STATUSTEXT", "NAMED_VALUE_INT", "NAMED_VALUE_FLOAT", "ONBOARD_COMPUTER_STATUS")
 TEXT_LEN = 50
-SEVERITY_NAMES = {v: k.removeprefix("MAV_SEVERITY_") for k, v in vars(mav).items() if k.startswith("MAV_SEVERITY_")
-                  and isinstance(v, int)}  # fmt: skip
+SEVERITY_NAMES = {
+    v: k.removeprefix("MAV_SEVERITY_")
+    for k, v in vars(mav).items()
+    if k.startswith("MAV_SEVERITY_") and isinstance(v, int)
+}
 
 
 @dataclass(frozen=True)
@@ -32,10 +38,10 @@ class GcsView:
         self.texts: list[ReceivedText] = []
         self.named: dict[str, float] = {}
         self.counts: Counter[str] = Counter()
-        self.computer_status: dict | None = None
+        self.computer_status: dict[str, Any] | None = None
         self._chunks: dict[tuple[int, int, int], list[str]] = {}
 
-    def record(self, msg, wall_now: float) -> None:
+    def record(self, msg: MavMessage, wall_now: float) -> None:
         kind = msg.get_type()
         self.counts[kind] += 1
         comp = msg.get_srcComponent()

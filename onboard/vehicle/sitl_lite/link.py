@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mav
 from onboard.vehicle import px4_modes
 from onboard.vehicle.sitl_lite.gcs_view import KINDS as GCS_KINDS
 from onboard.vehicle.sitl_lite.gcs_view import GcsView
+from onboard.vehicle.sitl_lite.mav_message import MavMessage
 from onboard.vehicle.sitl_lite.mission_transfer import MissionTransfer
 from onboard.vehicle.sitl_lite.model import INT_PARAMS, VehicleModel
 
@@ -86,8 +87,14 @@ class _Sender:
 
 
 class SitlLink:
-    def __init__(self, model: VehicleModel, target_port: int, host: str = "127.0.0.1", seed: int = 0,
-                 speedup: float = 1.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        model: VehicleModel,
+        target_port: int,
+        host: str = "127.0.0.1",
+        seed: int = 0,
+        speedup: float = 1.0,
+    ) -> None:
         self.model = model
         self.faults = LinkFaults()
         self.rng = random.Random(seed)
@@ -111,12 +118,13 @@ class SitlLink:
 
     @property
     def local_port(self) -> int:
-        return self.sock.getsockname()[1]
+        port: int = self.sock.getsockname()[1]
+        return port
 
     def close(self) -> None:
         self.sock.close()
 
-    def send(self, msg) -> None:
+    def send(self, msg: MavMessage) -> None:
         self.mav.send(msg)
 
     # ----- receive -----
@@ -136,7 +144,7 @@ class SitlLink:
                 if msg.get_type() != "BAD_DATA":
                     self._dispatch(msg, wall_now)
 
-    def _dispatch(self, msg, wall_now: float) -> None:
+    def _dispatch(self, msg: MavMessage, wall_now: float) -> None:
         kind = msg.get_type()
         self.received[kind] += 1
         if kind in GCS_KINDS and msg.get_srcComponent() != 1:
@@ -162,7 +170,7 @@ class SitlLink:
         elif kind.startswith("MISSION_"):
             self.missions.handle(msg, wall_now)
 
-    def _command(self, msg, wall_now: float) -> None:
+    def _command(self, msg: MavMessage, wall_now: float) -> None:
         cmd = msg.command
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         if msg.get_type() == "COMMAND_INT":
@@ -188,7 +196,7 @@ class SitlLink:
         if follow_up is not None:
             self.send(follow_up)
 
-    def _param_value(self, name: str):
+    def _param_value(self, name: str) -> MavMessage:
         value = self.model.params[name]
         if name in INT_PARAMS:  # PX4 encodes integers bytewise in the float field
             ptype = mav.MAV_PARAM_TYPE_INT32
@@ -198,7 +206,7 @@ class SitlLink:
         idx = self._param_names.index(name)
         return mav.MAVLink_param_value_message(name.encode(), value, ptype, len(self._param_names), idx)
 
-    def _param(self, msg) -> None:
+    def _param(self, msg: MavMessage) -> None:
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
             for name in self._param_names:
@@ -217,7 +225,7 @@ class SitlLink:
             self.model.params[msg.param_id] = value
             self.send(self._param_value(msg.param_id))
 
-    def _stored(self, mission_type: int, items: list) -> None:
+    def _stored(self, mission_type: int, items: list[MavMessage]) -> None:
         if mission_type == mav.MAV_MISSION_TYPE_FENCE:
             self.model.fence_items = list(items)
             self.model.say(f"Geofence uploaded: {len(items)} items")
@@ -239,7 +247,7 @@ class SitlLink:
             severity, text = self.model.texts.pop(0)
             self.send(mav.MAVLink_statustext_message(severity, text[:50].encode()))
 
-    def _message_by_id(self, msg_id: int):
+    def _message_by_id(self, msg_id: int) -> MavMessage | None:
         names = {
             mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION",
             mav.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION",
@@ -249,13 +257,13 @@ class SitlLink:
         }
         return self._message(names[msg_id]) if msg_id in names else None
 
-    def _autopilot_version(self):
+    def _autopilot_version(self) -> MavMessage:
         sw = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reports itself as PX4 v1.15.0
         return mav.MAVLink_autopilot_version_message(
             CAPABILITIES, sw, sw, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5117E1
         )
 
-    def _message(self, name: str):
+    def _message(self, name: str) -> MavMessage | None:
         m = self.model
         boot_ms = int(m.t * 1000) & 0xFFFFFFFF
         lat, lon, alt = m.ned_to_global(m.pos)

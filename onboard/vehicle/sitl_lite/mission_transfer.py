@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mav
 
+from onboard.vehicle.sitl_lite.mav_message import MavMessage
+
 RETRY_S = 0.5
 MAX_RETRIES = 5
 FENCE_COMMANDS = {
@@ -27,7 +29,7 @@ class _Upload:
     mission_type: int
     count: int
     partner: tuple[int, int]
-    items: list = field(default_factory=list)
+    items: list[MavMessage] = field(default_factory=list)
     last_request_wall: float = 0.0
     retries: int = 0
 
@@ -35,14 +37,19 @@ class _Upload:
 class MissionTransfer:
     """Stores uploaded item lists per mission_type; `send` puts a message on the link."""
 
-    def __init__(self, send: Callable[[object], None], on_stored: Callable[[int, list], None]) -> None:
+    def __init__(
+        self, send: Callable[[MavMessage], None], on_stored: Callable[[int, list[MavMessage]], None]
+    ) -> None:
         self._send = send
         self._on_stored = on_stored
-        self.stored: dict[int, list] = {mav.MAV_MISSION_TYPE_MISSION: [], mav.MAV_MISSION_TYPE_FENCE: []}
+        self.stored: dict[int, list[MavMessage]] = {
+            mav.MAV_MISSION_TYPE_MISSION: [],
+            mav.MAV_MISSION_TYPE_FENCE: [],
+        }
         self._upload: _Upload | None = None
         self._last_done: tuple[int, int, tuple[int, int]] | None = None
 
-    def handle(self, msg, wall_now: float) -> None:
+    def handle(self, msg: MavMessage, wall_now: float) -> None:
         kind = msg.get_type()
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = getattr(msg, "mission_type", 0)
@@ -95,7 +102,7 @@ class MissionTransfer:
             mav.MAVLink_mission_request_int_message(up.partner[0], up.partner[1], seq, up.mission_type)
         )
 
-    def _item(self, msg, wall_now: float) -> None:
+    def _item(self, msg: MavMessage, wall_now: float) -> None:
         up = self._upload
         if up is None:
             done = self._last_done
@@ -126,7 +133,7 @@ class MissionTransfer:
         self._send(mav.MAVLink_mission_ack_message(partner[0], partner[1], result, mtype))
 
 
-def fence_polygons(items: list) -> list[list[tuple[float, float]]]:
+def fence_polygons(items: list[MavMessage]) -> list[list[tuple[float, float]]]:
     """Inclusion polygons (lat, lon vertices) from uploaded fence items, in upload order."""
     polygons: list[list[tuple[float, float]]] = []
     remaining = 0

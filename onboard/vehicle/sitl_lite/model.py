@@ -27,6 +27,7 @@ reach into the others' state.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -35,6 +36,7 @@ from pymavlink.dialects.v20 import common as mav
 from pyproj import Geod
 
 from onboard.vehicle import px4_modes
+from onboard.vehicle.sitl_lite.mav_message import MavMessage
 
 GEOD = Geod(ellps="WGS84")
 
@@ -71,10 +73,10 @@ ARRIVE_M = 0.05
 OFFBOARD_FRESH_S = 0.5  # PX4 refuses OFFBOARD unless a setpoint arrived this recently
 LAND_SPEED_NEAR_GROUND_M = 3.0
 
-ACCEPTED = mav.MAV_RESULT_ACCEPTED
-DENIED = mav.MAV_RESULT_DENIED
-UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
-FAILED = mav.MAV_RESULT_FAILED
+ACCEPTED: int = mav.MAV_RESULT_ACCEPTED
+DENIED: int = mav.MAV_RESULT_DENIED
+UNSUPPORTED: int = mav.MAV_RESULT_UNSUPPORTED
+FAILED: int = mav.MAV_RESULT_FAILED
 
 # Names accepted by refuse_commands, for the CLI and tests.
 COMMAND_NAMES: dict[str, int] = {
@@ -98,8 +100,9 @@ class Faults:
 
 
 class VehicleModel:
-    def __init__(self, home_lat: float, home_lon: float, home_alt_amsl: float = 488.0,
-                 ready_after_s: float = 0.0) -> None:  # fmt: skip
+    def __init__(
+        self, home_lat: float, home_lon: float, home_alt_amsl: float = 488.0, ready_after_s: float = 0.0
+    ) -> None:
         self.origin = (home_lat, home_lon, home_alt_amsl)
         self.ready_after_s = ready_after_s  # simulated seconds from power-up to healthy (PX4 SIH: ~35)
         self.params: dict[str, float] = dict(PARAM_DEFAULTS)
@@ -110,13 +113,13 @@ class VehicleModel:
         self.yaw_deg = 0.0
         self.armed = False
         self.mode = "HOLD"
-        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+        self.landed_state: int = mav.MAV_LANDED_STATE_ON_GROUND
         self.home_ned = np.zeros(3)
         self.battery_pct = 100.0
         self.speed_override: float | None = None  # DO_CHANGE_SPEED, until disarm
         self.texts: list[tuple[int, str]] = []  # STATUSTEXT queue, drained by the link
-        self.fence_items: list = []  # MISSION_ITEM_INT messages of the last fence upload
-        self.mission_items: list = []
+        self.fence_items: list[MavMessage] = []  # MISSION_ITEM_INT messages of the last fence upload
+        self.mission_items: list[MavMessage] = []
         self._target = np.zeros(3)  # HOLD / TAKEOFF / reposition target
         self._offboard_pos: np.ndarray | None = None
         self._offboard_vel: np.ndarray | None = None
@@ -128,7 +131,7 @@ class VehicleModel:
         self._battery_warned: set[str] = set()
         self._failsafe_action: tuple[float, str] | None = None  # (due time, mode) after the Hold
         self._preflight_said = False
-        self.on_fence_discarded = None  # optional callable(): the link forgets the stored fence
+        self.on_fence_discarded: Callable[[], None] | None = None  # the link forgets the stored fence
         self.last_setpoint_wall = -math.inf
         self.last_gcs_heartbeat_wall = -math.inf
         self._link_failsafe = False
@@ -150,7 +153,7 @@ class VehicleModel:
 
     @property
     def in_air(self) -> bool:
-        return self.landed_state != mav.MAV_LANDED_STATE_ON_GROUND
+        return bool(self.landed_state != mav.MAV_LANDED_STATE_ON_GROUND)
 
     @property
     def rel_alt_m(self) -> float:
@@ -159,7 +162,8 @@ class VehicleModel:
     @property
     def target_ned(self) -> tuple[float, float, float]:
         """Where HOLD / takeoff / a reposition is heading (NED metres)."""
-        return tuple(float(v) for v in self._target)
+        north, east, down = (float(v) for v in self._target)
+        return north, east, down
 
     @property
     def healthy(self) -> bool:
@@ -316,7 +320,15 @@ class VehicleModel:
             self._target = np.array([north, east, min(down, -0.5)])
         return ACCEPTED
 
-    def position_target(self, frame: int, type_mask: int, xyz, vxyz, yaw: float, wall_now: float) -> None:
+    def position_target(
+        self,
+        frame: int,
+        type_mask: int,
+        xyz: tuple[float, float, float],
+        vxyz: tuple[float, float, float],
+        yaw: float,
+        wall_now: float,
+    ) -> None:
         """SET_POSITION_TARGET_LOCAL_NED: position (or, if positions are masked, velocity) setpoint."""
         if frame != mav.MAV_FRAME_LOCAL_NED:
             return
@@ -391,7 +403,7 @@ class VehicleModel:
             return self.params["MPC_Z_VEL_MAX_DN"]
         return self.params["MPC_LAND_SPEED"]
 
-    def _rtl_setpoint(self):
+    def _rtl_setpoint(self) -> tuple[np.ndarray | None, np.ndarray | None, float, float]:
         home = self.home_ned
         return_down = min(self.pos[2], home[2] - self.params["RTL_RETURN_ALT"])
         if self._rtl_phase == "climb":
@@ -511,8 +523,10 @@ def fence_polygons_ne(model: VehicleModel) -> list[np.ndarray]:
     """The stored inclusion polygons as (north, east) metres from the model's origin."""
     from onboard.vehicle.sitl_lite.mission_transfer import fence_polygons
 
-    return [np.array([model.global_to_ne(lat, lon) for lat, lon in poly], dtype=np.float32)
-            for poly in fence_polygons(model.fence_items)]  # fmt: skip
+    polygons = fence_polygons(model.fence_items)
+    return [
+        np.array([model.global_to_ne(lat, lon) for lat, lon in poly], dtype=np.float32) for poly in polygons
+    ]
 
 
 def contains(polygon: np.ndarray, point: tuple[float, float]) -> bool:

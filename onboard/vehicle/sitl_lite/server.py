@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from onboard.vehicle import px4_modes
 from onboard.vehicle.sitl_lite.link import SitlLink
@@ -200,7 +201,7 @@ class SitlLite:
                 lon=lon,
                 alt_amsl_m=alt,
                 rel_alt_m=m.rel_alt_m,
-                ned_m=tuple(float(v) for v in m.pos),
+                ned_m=(float(m.pos[0]), float(m.pos[1]), float(m.pos[2])),
                 speed_m_s=float(math.hypot(m.vel[0], m.vel[1])),
                 battery_pct=m.battery_pct,
                 home=m.ned_to_global(m.home_ned),
@@ -216,7 +217,7 @@ class SitlLite:
         with self._lock:
             return self._link().received[message_type]
 
-    def gcs_texts(self, with_severity: bool = False) -> list:
+    def gcs_texts(self, with_severity: bool = False) -> list[str] | list[tuple[str, str]]:
         """The STATUSTEXT lines received from the companion (any component but the autopilot), in
         order: texts, or (severity name, text) pairs."""
         with self._lock:
@@ -228,7 +229,7 @@ class SitlLite:
         with self._lock:
             return dict(self._link().gcs.named)
 
-    def computer_status(self) -> dict | None:
+    def computer_status(self) -> dict[str, Any] | None:
         """The latest ONBOARD_COMPUTER_STATUS received (its fields), or None."""
         with self._lock:
             st = self._link().gcs.computer_status
@@ -251,6 +252,11 @@ class SitlLite:
             if time.monotonic() > deadline:
                 raise TimeoutError(f"sitl-lite: {what} not reached within {timeout_s} s (state {st})")
             time.sleep(0.02)
+
+    @property
+    def local_port(self) -> int:
+        """The UDP port the vehicle sends from (once started)."""
+        return self._link().local_port
 
     def _link(self) -> SitlLink:
         if self.link is None:
