@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from onboard.planners.rl import K_SLOTS, slot_table
+from onboard.planners.rl import K_SLOTS, SLOT_MOVES, slot_table
 
 INPUT_DIM = 4
 EMBED = 128
@@ -81,22 +81,27 @@ class MultiHeadAttention(nn.Module):
         attn = torch.softmax(self.norm_factor * (Q @ K.transpose(-1, -2)), dim=-1)  # (B, H, Q, K)
         return self._out((attn @ V).transpose(1, 2).reshape(b, nq, self.dim))
 
-    def local(self, x: torch.Tensor, nbr: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """Node i attends to the nodes nbr[i, valid[i]] (the encoder's edge mask)."""
-        b, n = x.shape[0], x.shape[1]
-        hd = (b, n, self.heads, self.head_dim)
-        Q = self._proj(x, self.w_query).reshape(hd)
-        K, V = self._proj(x, self.w_key), self._proj(x, self.w_value)
-        # one slot at a time: (B, N, e) temporaries stay in cache, unlike a (B, N, 8, e) gather
-        U = torch.stack([(Q * K[:, nbr[:, s]].reshape(hd)).sum(-1) for s in range(nbr.shape[1])], dim=-1)
-        U = torch.where(
-            valid[:, None, :], self.norm_factor * U, torch.full_like(U, MASK_FILL)
-        )  # (B, N, H, S)
+    def local(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Node i attends to its on-grid 8-neighbours (the encoder's edge mask); `valid` (n, n, S)
+        flags the on-grid slots of node [col, row]. Nodes are x-major, so x viewed as
+        (B, n, n, e) is indexed [b, col, row]: a slot's keys are a shifted slice of the zero-padded
+        grid (no gather)."""
+        b, n = x.shape[0], valid.shape[0]
+        grid = (b, n, n, self.heads, self.head_dim)
+        Q = self._proj(x, self.w_query).reshape(grid)
+        K = nn.functional.pad(self._proj(x, self.w_key).reshape(b, n, n, self.dim), (0, 0, 1, 1, 1, 1))
+        V = nn.functional.pad(self._proj(x, self.w_value).reshape(b, n, n, self.dim), (0, 0, 1, 1, 1, 1))
+
+        def shifted(t: torch.Tensor, dr: int, dc: int) -> torch.Tensor:
+            return t[:, 1 + dc : 1 + dc + n, 1 + dr : 1 + dr + n].unflatten(-1, (self.heads, self.head_dim))
+
+        U = torch.stack(
+            [(Q * shifted(K, dr, dc)).sum(-1) for dr, dc in SLOT_MOVES], dim=-1
+        )  # (B, n, n, H, S)
+        U = torch.where(valid[:, :, None, :], self.norm_factor * U, torch.full_like(U, MASK_FILL))
         attn = torch.softmax(U, dim=-1)
-        heads = attn[..., 0:1] * V[:, nbr[:, 0]].reshape(hd)
-        for s in range(1, nbr.shape[1]):
-            heads = heads + attn[..., s : s + 1] * V[:, nbr[:, s]].reshape(hd)
-        return self._out(heads.reshape(b, n, self.dim))
+        heads = sum(attn[..., s : s + 1] * shifted(V, dr, dc) for s, (dr, dc) in enumerate(SLOT_MOVES))
+        return self._out(torch.as_tensor(heads).reshape(b, n * n, self.dim))
 
 
 def _feed_forward(dim: int) -> nn.Sequential:
@@ -111,8 +116,8 @@ class EncoderLayer(nn.Module):
         self.feedForward = _feed_forward(dim)
         self.normalization2 = Normalization(dim)
 
-    def forward(self, x: torch.Tensor, nbr: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        h = x + self.multiHeadAttention.local(self.normalization1(x), nbr, valid)
+    def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        h = x + self.multiHeadAttention.local(self.normalization1(x), valid)
         return h + self.feedForward(self.normalization2(h))
 
 
@@ -166,16 +171,17 @@ class PolicyNet(nn.Module):
         self.encoder = Encoder(encoder_layers)
         self.decoder = Decoder()
         self.pointer = SingleHeadAttention()
-        table, valid = slot_table(n)
-        # graph constants, not parameters: a reference state dict has no such keys
-        self.register_buffer("nbr", torch.from_numpy(table.copy()), persistent=False)
-        self.register_buffer("nbr_valid", torch.from_numpy(valid.copy()), persistent=False)
+        _, valid = slot_table(n)
+        # a graph constant, not a parameter: a reference state dict has no such key
+        self.register_buffer(
+            "nbr_valid", torch.from_numpy(valid.reshape(n, n, K_SLOTS).copy()), persistent=False
+        )
         self.n = n
 
     def encode(self, nodes: torch.Tensor) -> torch.Tensor:
         h = self.initial_embedding(nodes)
         for layer in self.encoder.layers:
-            h = layer(h, self.nbr, self.nbr_valid)
+            h = layer(h, self.nbr_valid)
         return h
 
     def logits(self, nodes: torch.Tensor, current: torch.Tensor, slot_nodes: torch.Tensor) -> torch.Tensor:
