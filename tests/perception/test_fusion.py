@@ -33,7 +33,12 @@ def test_track_ids_dedupe_regardless_of_distance():
 
 def test_dropped_detections_are_counted_by_reason():
     f = Fusion(GRID, min_confidence=0.5)
-    m = f.fuse([det(-33.80, 151.20, conf=0.3), det(-33.70, 151.20), det(math.nan, 151.2),
-                det(-33.80, 151.20, conf=math.inf)], 1, (12, 12))  # fmt: skip
+    dropped = [
+        det(-33.80, 151.20, conf=0.3),  # low confidence
+        det(-33.70, 151.20),  # outside the area
+        det(math.nan, 151.2),  # invalid
+        det(-33.80, 151.20, conf=math.inf),  # invalid
+    ]
+    m = f.fuse(dropped, 1, (12, 12))
     assert m.new_targets == 0
     assert (f.stats.low_confidence, f.stats.outside_area, f.stats.invalid) == (1, 1, 2)

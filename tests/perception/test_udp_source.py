@@ -33,13 +33,19 @@ def test_parse_latlon_and_pixel_lines():
     )
 
 
-@pytest.mark.parametrize(
-    "line",
-    ["not json", "[1, 2]", '{"conf": 0.9, "lat": 1, "lon": 2}', '{"t": 1, "conf": "high", "lat": 1, "lon": 2}',
-     '{"t": 1, "conf": 0.9, "lat": NaN, "lon": 2}', '{"t": 1, "conf": 0.9, "lat": 91, "lon": 2}',
-     '{"t": 1, "conf": 0.9, "pixel": [1, 2]}',
-     '{"t": 1, "conf": 0.9, "pixel": [640, 360], "pose": {"lat": 1, "lon": 2, "rel_alt_m": 30, "pitch_deg": 100}}'],
-)  # fmt: skip
+MALFORMED_LINES = [
+    "not json",
+    "[1, 2]",
+    '{"conf": 0.9, "lat": 1, "lon": 2}',
+    '{"t": 1, "conf": "high", "lat": 1, "lon": 2}',
+    '{"t": 1, "conf": 0.9, "lat": NaN, "lon": 2}',
+    '{"t": 1, "conf": 0.9, "lat": 91, "lon": 2}',
+    '{"t": 1, "conf": 0.9, "pixel": [1, 2]}',
+    '{"t": 1, "conf": 0.9, "pixel": [640, 360], "pose": {"lat": 1, "lon": 2, "rel_alt_m": 30, "pitch_deg": 100}}',
+]
+
+
+@pytest.mark.parametrize("line", MALFORMED_LINES)
 def test_malformed_lines_raise_value_error(line):
     with pytest.raises((ValueError, TypeError)):
         parse_detection_line(line, CAM)
