@@ -21,13 +21,16 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar, overload
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, overload
 
 import yaml
 
 from onboard.errors import UserError
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 class ConfigError(UserError):
@@ -86,8 +89,8 @@ def rule(
     what: str | None = None,
     check: Callable[[Any], str | None] | None = None,
 ) -> Mapping[str, Rule]:
-    """Field metadata: `field(default=..., metadata=rule(gt=0, le=30))`. Bounds are kept as floats,
-    so errors read as before (``must be > 0.0``)."""
+    """Field metadata: `field(default=..., metadata=rule(gt=0, le=30))`. Bounds are stored as
+    floats, so an error names them as such (``must be > 0.0, got 0``)."""
     if gt is not None and ge is not None:
         raise ValueError("give gt or ge, not both")
     r = Rule(
@@ -343,7 +346,7 @@ def read_dataclass(cls: type[T], s: _Section, base: Path, **given: Any) -> T:
     """
     hints = typing.get_type_hints(cls)
     values = dict(given)
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+    for f in dataclasses.fields(cls):
         if f.name in values or not f.init:
             continue
         default = REQUIRED if f.default is dataclasses.MISSING else f.default
