@@ -10,6 +10,10 @@ from onboard.config_yaml import ConfigError, _read_yaml, _Section
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
 DEFAULT_PROFILE = "cpu-default"
+# What reference-mode TTA may adapt (onboard/vision/tta.py SCOPES; kept here so loading a profile
+# does not import torch; tests/vision/test_tta_mlp.py checks they agree).
+TTA_SCOPES = ("head", "last-k", "mlp", "full")
+TTA_PRECISIONS = ("fp32", "bf16")  # onboard/vision/tta.py PRECISIONS: matmuls of the new map
 EXECUTION_PROVIDERS = ("CPUExecutionProvider", "CUDAExecutionProvider", "TensorrtExecutionProvider")
 
 
@@ -17,7 +21,8 @@ EXECUTION_PROVIDERS = ("CPUExecutionProvider", "CUDAExecutionProvider", "Tensorr
 class TTAProfile:
     period_steps: int = 20  # reference trigger: every 20 steps, or after a positive
     deadline_s: float = 5.0  # real (wall) seconds an update may take before it is dropped
-    scope: str = "head"  # which parameters are adapted: "head" (last blocks) or "full"
+    scope: str = "head"  # what is adapted: head (last blocks), last-k, mlp (LN2 + MLP + proj), full
+    precision: str = "fp32"  # new map's matmuls: fp32, or bf16 (CPUs with AMX / AVX512-BF16)
 
 
 @dataclass(frozen=True)
@@ -54,7 +59,8 @@ def load_profile(name_or_path: str | Path) -> DeviceProfile:
     tta = TTAProfile(
         period_steps=t.pos_int("period_steps", 20),
         deadline_s=t.num("deadline_s", 5.0, lo=0.0, lo_open=True),
-        scope=t.text("scope", "head", choices=("head", "last-k", "full")),
+        scope=t.text("scope", "head", choices=TTA_SCOPES),
+        precision=t.text("precision", "fp32", choices=TTA_PRECISIONS),
     )
     t.check_unknown()
     lat = s.sub("expected_latency_s")

@@ -85,7 +85,7 @@ def register(sub) -> None:
     p.add_argument(
         "--tta-scope",
         default=None,
-        choices=["head", "last-k", "full"],
+        choices=["head", "last-k", "mlp", "full"],
         help="what reference-mode TTA adapts (default full: the reference)",
     )
     p.add_argument(

@@ -18,6 +18,7 @@ import json
 import os
 import platform
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ import torch
 from onboard.errors import UserError
 
 ARCHS = {"vit-l-14-336": "CLIP ViT-L/14 @ 336, 512-d projection (the Search-TTA satellite encoder)"}
-SCOPES = ("head", "last-k", "full")
+SCOPES = ("head", "last-k", "mlp", "full")  # onboard/vision/tta.py SCOPES (tests check they agree)
 BUDGET_SOURCES = {  # budget key -> (JSON key of the measured figure, kind of limit)
     "first_map_s": ("first_map_s", "max"),
     "tta_update_s": ("tta_update_s", "max"),
@@ -97,13 +98,17 @@ def planner_latencies(score_map, n: int, steps: int) -> dict[str, dict[str, floa
     from onboard.planners import PLANNERS, make_planner
     from onboard.vision.profiling import time_median
 
-    out = {}
+    out: dict = {}
     for name in PLANNERS:
-        planner = make_planner(name)
-        start = planner.start_cell((n // 2, n // 2), n)
-        state = EpisodeState(targets=np.zeros((0, 2)), start=start, budget=10**6, n=n,
-                             connectivity=planner.connectivity)  # fmt: skip
-        planner.reset(state, score_map, seed=0)
+        try:
+            planner = make_planner(name)
+            start = planner.start_cell((n // 2, n // 2), n)
+            state = EpisodeState(targets=np.zeros((0, 2)), start=start, budget=10**6, n=n,
+                                 connectivity=planner.connectivity)  # fmt: skip
+            planner.reset(state, score_map, seed=0)
+        except (OSError, UserError) as exc:  # e.g. a learned planner whose policy file is not installed
+            out[name] = {"unavailable": str(exc).splitlines()[0]}
+            continue
         runs = time_median(lambda p=planner, st=state: st.step(p.next_cell(st)), steps).runs_s
         out[name] = {"median_s": float(np.median(runs)), "p95_s": float(np.percentile(runs, 95)),
                      "decisions": len(runs)}  # fmt: skip
@@ -178,6 +183,111 @@ def _trunk_precisions(bundle, providers, threads, tiles, repeats, say) -> dict:
     return out
 
 
+def _regen_time(engine, repeats: int) -> float:
+    """Median time of the new map alone (the regeneration part of an update), adapted weights as left."""
+    from onboard.vision.profiling import time_median
+
+    def regen():
+        with torch.inference_mode():
+            engine.scores(map_precision=True)
+
+    return time_median(regen, repeats, warmup=1).median_s
+
+
+def _precision_check(encoder, query, engine, samples, step: int, args) -> dict:
+    """The profile scope's update at fp32 beside its low-precision run: time and new-map difference."""
+    from onboard.vision.profiling import time_median
+    from onboard.vision.tta import TTAEngine
+
+    exact = TTAEngine(encoder, query, scope=engine.scope, last_k=args.last_k, regions=engine.regions)
+    t = time_median(lambda: exact.update(samples, step), args.repeats, warmup=1)
+    a, b = exact.update(samples, step), engine.update(samples, step)
+    return {"scope": engine.scope, "precision": engine.precision, "fp32_update_s": t.median_s,
+            "planner_map_max_abs_diff": float(np.abs(a - b).max()),
+            "planner_map_corr": float(np.corrcoef(a.ravel(), b.ravel())[0, 1])}  # fmt: skip
+
+
+def _first_maps(bundle, providers, threads, tiles, query, repeats, say) -> dict:
+    """First score map (trunk + head + map, SatelliteEncoder as a mission builds it) per trunk
+    precision of the bundle, interleaved run by run so load changes hit them alike."""
+    from onboard.vision.encoder import SatelliteEncoder
+
+    gpu = providers[0] != "CPUExecutionProvider"
+    wanted = [p for p in ("fp32", "int8" if not gpu else "fp16") if bundle.find("trunk", p)]
+    say(f"first map per trunk precision ({', '.join(wanted)})")
+    encoders = {p: SatelliteEncoder(bundle, p, providers, intra_op_threads=threads) for p in wanted}
+    runs: dict[str, list[float]] = {p: [] for p in wanted}
+    for enc in encoders.values():
+        enc.encode(tiles[0])  # warm-up
+    for _ in range(max(1, min(repeats, 3))):
+        for p, enc in encoders.items():
+            t0 = time.perf_counter()
+            enc.encode(tiles[0])
+            enc.score_map(query)
+            runs[p].append(time.perf_counter() - t0)
+    return {p: {"median_s": float(np.median(r)), "runs_s": r} for p, r in runs.items()}
+
+
+PROBE = """
+import json, sys
+from onboard.tools.profile_cli import runtime_probe
+print("PROBE " + json.dumps(runtime_probe(**json.loads(sys.argv[1]))))
+"""
+
+
+def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scope: str, tta_precision: str,
+                  steps: int, positives: int) -> dict:  # fmt: skip
+    """The runtime path alone, in a fresh process (what a mission holds): bundle, encoder at the
+    profile's precision, first map, k-means regions, the TTA engine of the profile's scope and two
+    updates, planner steps; its peak RSS and first-map time."""
+    from onboard.core.episode import EpisodeState
+    from onboard.core.regions import select_regions
+    from onboard.planners.info_surfing import InformationSurfingPlanner
+    from onboard.vision.bundle import load_bundle
+    from onboard.vision.encoder import SatelliteEncoder
+    from onboard.vision.profiling import peak_rss_mb, random_walk_samples
+    from onboard.vision.tta import TTAEngine
+
+    torch.set_num_threads(threads)
+    b = load_bundle(bundle)
+    encoder = SatelliteEncoder(b, precision, (provider,), intra_op_threads=threads)
+    tiles, query = _tiles(1)
+    cfg = b.manifest.vision_config
+    if query.shape != (cfg.projection_dim,):
+        query = np.random.default_rng(0).normal(size=cfg.projection_dim).astype(np.float32)
+    t0 = time.perf_counter()
+    encoder.encode(tiles[0])
+    base = encoder.score_map(query)
+    first = time.perf_counter() - t0
+    after_map = peak_rss_mb()
+    regions = select_regions(encoder.patch_embeddings(), seed=0)
+    engine = TTAEngine(encoder, query, scope=scope, regions=regions, precision=tta_precision)
+    samples = random_walk_samples(cfg.grid, steps, positives, seed=0)
+    for _ in range(2):
+        engine.update(samples, steps)
+    state = EpisodeState(targets=np.zeros((0, 2)), start=(cfg.grid // 2,) * 2, budget=10**6, n=cfg.grid)
+    planner = InformationSurfingPlanner()
+    planner.reset(state, base.planner, seed=0)
+    for _ in range(10):
+        state.step(planner.next_cell(state))
+    return {"precision": precision, "scope": scope, "tta_precision": tta_precision, "threads": threads,
+            "first_map_cold_s": first, "peak_rss_mb_after_first_map": after_map,
+            "peak_rss_mb": peak_rss_mb()}  # fmt: skip
+
+
+def _run_probe(**kwargs) -> dict:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", PROBE, json.dumps(kwargs)], capture_output=True, text=True,
+                          check=False)  # fmt: skip
+    line = next((x for x in proc.stdout.splitlines() if x.startswith("PROBE ")), None)
+    if proc.returncode or line is None:
+        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        raise UserError(f"runtime-path probe failed (exit {proc.returncode}): {tail}")
+    return json.loads(line[len("PROBE ") :])
+
+
 def _slow(fn, slow_s: float, repeats: int):
     """Time fn once; if it was faster than slow_s, add repeats-1 more runs (median)."""
     from onboard.vision.profiling import Timing, time_median
@@ -215,7 +325,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     torch.set_num_threads(threads)
     load_before = os.getloadavg()
     tiles, query = _tiles(args.tiles)
-    result: dict = {"profile": profile.name, "machine": {
+    result: dict = {"profile": profile.name, "profile_tta_scope": profile.tta.scope, "machine": {
         "cpus": os.cpu_count(), "threads": threads, "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(), "torch": torch.__version__,
         "load_avg_before": [round(x, 2) for x in load_before]}}  # fmt: skip
@@ -284,13 +394,19 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     result["samples"] = {"count": len(samples), "unique_cells": len({c for c, _ in samples}),
                          "positives": args.positives, "kind": "random walk, 4-connected, no reversals"}  # fmt: skip
     step = args.steps
-    result["tta_update_s"], result["tta_update_runs_s"] = {}, {}
+    result["tta_update_s"], result["tta_update_runs_s"], result["tta_map_regen_s"] = {}, {}, {}
+    tta_precision = args.tta_precision or profile.tta.precision
+    result["tta_precision"] = tta_precision
     pixels = preprocess_rgb(tiles[0], cfg.image_size)
     for scope in [s for s in scopes if s != "full"]:
         say(f"TTA update, scope {scope}")
-        engine = TTAEngine(encoder, query, scope=scope, last_k=args.last_k, regions=regions)
+        engine = TTAEngine(encoder, query, scope=scope, last_k=args.last_k, regions=regions,
+                           precision=tta_precision)  # fmt: skip
         t = time_median(lambda engine=engine: engine.update(samples, step), args.repeats, warmup=1)
         result["tta_update_s"][scope], result["tta_update_runs_s"][scope] = t.median_s, list(t.runs_s)
+        result["tta_map_regen_s"][scope] = _regen_time(engine, args.repeats)
+        if tta_precision != "fp32" and scope == profile.tta.scope:
+            result["tta_precision_check"] = _precision_check(encoder, query, engine, samples, step, args)
         del engine
 
     say("planner step (Information Surfing)")
@@ -304,6 +420,19 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     )
     gc.collect()
     result["peak_rss_mb"] = peak_rss_mb()  # the runtime path, before the whole-encoder procedures
+    result["peak_rss_mb_source"] = "this process, before the whole-encoder procedures"
+    if args.bundle or tmp is not None:  # a mission's memory: the runtime path alone, in a fresh process
+        say("runtime path in a fresh process (peak RSS)")
+        probe = _run_probe(bundle=str(bundle.root), precision=precision, provider=providers[0], threads=threads,
+                           scope=profile.tta.scope, tta_precision=tta_precision, steps=args.steps,
+                           positives=args.positives)  # fmt: skip
+        result["runtime_path"] = probe
+        result["peak_rss_mb_this_process"] = result["peak_rss_mb"]
+        result["peak_rss_mb"] = probe["peak_rss_mb"]
+        result["peak_rss_mb_source"] = (
+            f"fresh process: bundle, {precision} trunk, first map, k-means, TTA scope {profile.tta.scope} "
+            f"({tta_precision}) x2, planner (onboard.tools.profile_cli.runtime_probe)"
+        )
 
     if full_model is None:
         from onboard.vision.vit import ClipVisionTransformer, init_weights
@@ -326,10 +455,14 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     result["reference_update_s"], result["reference_update_runs_s"] = t.median_s, list(t.runs_s)
     head = result["tta_update_s"].get(profile.tta.scope) or next(iter(result["tta_update_s"].values()), None)
     result["speedup_vs_reference"] = t.median_s / head if head else None
+    result["speedup_vs_reference_by_scope"] = {k: t.median_s / v for k, v in result["tta_update_s"].items()}
     result["peak_rss_mb_total"] = peak_rss_mb()
 
     if args.bundle or tmp is not None:  # every trunk precision of the (possibly temporary) bundle
         result["trunk_precisions"] = _trunk_precisions(bundle, providers, threads, tiles, args.repeats, say)
+        result["first_map_by_precision"] = _first_maps(
+            bundle, providers, threads, tiles, query, args.repeats, say
+        )
         tp = result["trunk_precisions"]
         if "int8" in tp and "fp32" in tp:
             result["int8_trunk_speedup_vs_fp32"] = tp["fp32"]["median_s"] / tp["int8"]["median_s"]
@@ -361,16 +494,31 @@ def _render(result: dict, console, scope: str) -> None:
         table.add_row(label, text, limit, "-" if b is None else met[b["pass"]])
 
     row("first score map (trunk + head)", result["first_map_s"], "first_map_s")
+    for precision, entry in result.get("first_map_by_precision", {}).items():
+        row(f"first score map, {precision} trunk", entry["median_s"])
+    speedups = result.get("speedup_vs_reference_by_scope", {})
     for name, value in result["tta_update_s"].items():
         key = "tta_update_s" if name == scope else None
-        row(f"TTA update, scope {name}", value, key)
+        regen = result.get("tta_map_regen_s", {}).get(name)
+        what = f" (new map {_amount(regen, 's')})" if regen is not None else ""
+        ratio = f", {speedups[name]:.0f}x faster than the reference" if name in speedups else ""
+        row(f"TTA update, scope {name}{what}{ratio}", value, key)
+    check = result.get("tta_precision_check")
+    if check:
+        row(f"TTA update, scope {check['scope']} at fp32 ({check['precision']} map differs by <= "
+            f"{check['planner_map_max_abs_diff']:.3g})", check["fp32_update_s"])  # fmt: skip
     row("reference update (whole encoder)", result["reference_update_s"])
-    row("speed-up vs reference", result["speedup_vs_reference"], "min_speedup_vs_reference", unit="")
+    row(f"speed-up vs reference (scope {scope})", result["speedup_vs_reference"], "min_speedup_vs_reference",
+        unit="")  # fmt: skip
     row("k-means regions", result["kmeans_s"], "kmeans_s")
     row("planner step (IS)", result["planner_step_s"], "planner_step_s")
     for name, lat in result.get("planner_decision_s", {}).items():
+        if "unavailable" in lat:
+            table.add_row(f"planner decision, {name}", "unavailable", "-", lat["unavailable"][:60])
+            continue
         row(f"planner decision, {name} (median, p95 {_amount(lat['p95_s'], 's')})", lat["median_s"])
-    row("peak RSS, runtime path", result["peak_rss_mb"], "peak_rss_mb", unit="MiB")
+    label = "peak RSS, runtime path" + (" (fresh process)" if "runtime_path" in result else "")
+    row(label, result["peak_rss_mb"], "peak_rss_mb", unit="MiB")
     row("peak RSS, incl. reference", result["peak_rss_mb_total"], unit="MiB")
     for precision, entry in result.get("trunk_precisions", {}).items():
         cos = entry.get("patch_cosine_vs_fp32_min")
@@ -420,7 +568,9 @@ def register(subparsers) -> None:
     p.add_argument("--arch-trunk", choices=("torch", "onnx"), default="torch",
                    help="--arch: run the trunk in torch (default) or export it to a temporary ONNX bundle")  # fmt: skip
     p.add_argument("--split-block", type=int, help="--arch: first head block (default: the last block)")
-    p.add_argument("--scopes", default="head,last-k,full", help="TTA scopes to time (head,last-k,full)")
+    p.add_argument("--scopes", default=",".join(SCOPES), help=f"TTA scopes to time ({','.join(SCOPES)})")
+    p.add_argument("--tta-precision", choices=("fp32", "bf16"),
+                   help="override the profile's tta.precision (the new map's matmuls)")  # fmt: skip
     p.add_argument("--last-k", type=int, default=1, help="blocks adapted by scope last-k (1)")
     p.add_argument("--steps", type=int, default=150, help="trajectory length of the TTA sample set (150)")
     p.add_argument("--positives", type=int, default=4, help="positive samples in the trajectory (4)")

@@ -11,6 +11,12 @@ Scopes (what is adapted; everything else is frozen and its activations cached on
 - `head`   the bundle's head: transformer blocks [split, L) + projection, on the cached trunk
            tokens (the trunk never re-runs).
 - `last-k` only the last k blocks of the head + projection; the earlier head blocks run once.
+- `mlp`    the fast scope: in the last block only LayerNorm 2 + MLP, and the projection. The last
+           block's attention is frozen, so its output (the pre-MLP residual stream of all 577
+           tokens) is computed once per tile and cached; the loss pass runs LN2 + MLP + projection
+           on the visited patches only and the new map on the 576 cached rows (no attention, no
+           earlier block ever re-runs). Its gradient and step for those parameters equal the
+           `head` scope's exactly; `head` also moves the attention weights.
 - `full`   the whole encoder in torch (the reference procedure, for comparison): needs the full
            weights and the preprocessed tile.
 Each update resets to the base weights with a fresh Adam optimiser (reference section 4). The
@@ -20,6 +26,7 @@ map regeneration afterwards runs every token without gradients.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,7 +44,7 @@ from onboard.core.sppp import (
 from onboard.errors import UserError
 from onboard.vision.vit import ClipVisionTransformer, _run_head
 
-SCOPES = ("head", "last-k", "full")
+SCOPES = ("head", "last-k", "mlp", "full")
 # Multipliers of the reference schedule (1e-6 -> 1e-5) belong to the model: the reference value
 # (1.0) was tuned for ViT-L/14 full fine-tuning and is the default for any bundle that does not
 # say otherwise. A bundle states its own per scope in manifest `extra.tta_lr_scale`; the compact
@@ -47,6 +54,11 @@ SCOPES = ("head", "last-k", "full")
 REFERENCE_LR_SCALE = 1.0
 COMPACT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "full": 100.0}
 LR_SCALE_KEY = "tta_lr_scale"
+# Matmul precision of the adapted part's forward (loss pass and new map). fp32: exact. bf16: CPU
+# autocast (parameters, gradients, Adam and the final query dot product stay fp32); on a CPU with
+# AMX-BF16 the ViT-L MLP matmuls run ~7x faster; the new map differs from fp32's by ~1e-2 at most
+# (`searchtta profile` measures it: tta_bf16_map_vs_fp32).
+PRECISIONS = ("fp32", "bf16")
 
 
 def bundle_lr_scale(encoder, scope: str) -> float:
@@ -73,10 +85,14 @@ class TTAEngine:
         pixels: np.ndarray | None = None,
         regions: Regions | None = None,
         seed: int = 0,
+        precision: str = "fp32",
     ) -> None:
         if scope not in SCOPES:
             raise UserError(f"unknown TTA scope {scope!r}; choose one of {', '.join(SCOPES)}")
+        if precision not in PRECISIONS:
+            raise UserError(f"unknown TTA precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
         self.scope = scope
+        self.precision = precision
         self.grid = int(encoder.grid)
         self.logit_scale = float(encoder.logit_scale)
         self.lr_scale = bundle_lr_scale(encoder, scope) if lr_scale is None else float(lr_scale)
@@ -105,6 +121,9 @@ class TTAEngine:
         head = encoder.build_torch_head().train(False)
         tokens = encoder.trunk_tokens()
         layers = list(head.vision_model.encoder.layers.values())
+        if scope == "mlp":
+            self._build_mlp(head, tokens, layers)
+            return
         if scope == "last-k":
             if not 0 <= last_k <= len(layers):
                 raise UserError(
@@ -130,13 +149,46 @@ class TTAEngine:
             self._forward = lambda idx: _run_head(config, layers, proj, cached, idx)[0]
         self.model = head
 
+    def _build_mlp(self, head, tokens: torch.Tensor, layers: list) -> None:
+        """Scope `mlp`: cache the last block's pre-MLP residual stream, adapt LN2 + MLP + projection."""
+        for p in head.parameters():
+            p.requires_grad_(False)
+        last = layers[-1]
+        with torch.inference_mode():
+            x = tokens
+            for layer in layers[:-1]:
+                x = layer(x)
+            h = x + last.self_attn(last.layer_norm1(x))  # frozen attention, every token as keys/values
+        pre_mlp = h[0, 1:].clone()  # (576, hidden) patches (CLS dropped); clone(): a normal tensor
+        ln2, mlp, proj = last.layer_norm2, last.mlp, head.visual_projection
+        self.params = [*ln2.parameters(), *mlp.parameters(), *proj.parameters()]
+        for p in self.params:
+            p.requires_grad_(True)
+
+        def forward(idx: torch.Tensor | None) -> torch.Tensor:
+            rows = pre_mlp if idx is None else pre_mlp[idx]
+            return F.normalize(proj(rows + mlp(ln2(rows))), dim=-1)
+
+        self.pre_mlp = pre_mlp
+        self._forward = forward
+        self.model = head
+
     def _reset(self) -> None:
         with torch.no_grad():
             for p, base in zip(self.params, self._base, strict=True):
                 p.copy_(base)
 
-    def scores(self, query_index: torch.Tensor | None = None) -> torch.Tensor:
-        emb = self._forward(query_index)
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.precision == "bf16":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def scores(self, query_index: torch.Tensor | None = None, map_precision: bool = False) -> torch.Tensor:
+        """Patch scores sigmoid(s * cos(emb, query)); `map_precision`: the forward at the engine's
+        `precision` (the new map's regeneration; the loss pass always runs in fp32)."""
+        with self._autocast() if map_precision else contextlib.nullcontext():
+            emb = self._forward(query_index)
+        emb = emb.float()  # the query dot product in fp32 (a no-op at fp32)
         return torch.sigmoid(self.logit_scale * (emb @ self.query))
 
     # -------------------------------------------------------------------------------------------
@@ -147,16 +199,38 @@ class TTAEngine:
             raise ValueError("TTA update needs at least one sample")
         a_neg = negative_weights(idx, self.regions.labels)
         self._reset()
-        # fused=True: the same Adam maths in one kernel per tensor (~4x faster step on CPU, ViT-L head).
-        optimiser = torch.optim.Adam(self.params, lr=learning_rate(step, self.lr_scale), fused=True)
+        lr = learning_rate(step, self.lr_scale)
         unique, inverse = np.unique(idx, return_inverse=True)
         p = self.scores(torch.from_numpy(unique))[torch.from_numpy(inverse)]
         loss = sppp_loss(p, torch.from_numpy(counts).float(), torch.from_numpy(a_neg).float(), xp=torch)
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
+        if self.scope == "mlp":
+            for param in self.params:
+                param.grad = None
+            loss.backward()
+            first_adam_step(self.params, lr)
+        else:
+            # fused=True: the same Adam maths in one kernel per tensor (~4x faster step on CPU, ViT-L head).
+            optimiser = torch.optim.Adam(self.params, lr=lr, fused=True)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
         with torch.inference_mode():  # regeneration: no autograd bookkeeping at all
-            probs = self.scores().double().numpy()
+            probs = self.scores(map_precision=True).double().numpy()
         self.last_loss = float(loss.detach())
         self.last_scores = ScoreMap.from_probabilities(to_grid(probs, self.grid))
         return self.last_scores.planner
+
+
+def first_adam_step(params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8) -> None:
+    """torch.optim.Adam's first step from a fresh state (default betas), in closed form, in place.
+
+    At step 1, m = (1 - b1) g and v = (1 - b2) g^2, and the bias corrections divide them back out:
+    p <- p - lr * g / (|g| + eps). No optimiser state is allocated (for ViT-L's LN2 + MLP +
+    projection, 9 M parameters, two zero-filled 36 MB moment buffers per update are saved).
+    Equal to torch's step to rounding (tests/vision/test_tta_mlp.py). Clears the gradients."""
+    with torch.no_grad():
+        for p in params:
+            g = p.grad
+            if g is not None:
+                p.addcdiv_(g, g.abs().add_(eps), value=-lr)
+                p.grad = None

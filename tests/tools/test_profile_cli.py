@@ -21,15 +21,19 @@ def tiny_config(tmp_path_factory):
     return path
 
 
-def _figures_are_sane(out: dict) -> None:
+def _figures_are_sane(out: dict, scopes=("head", "last-k", "mlp", "full")) -> None:
     for key in ("first_map_s", "reference_update_s", "kmeans_s", "planner_step_s", "peak_rss_mb"):
         assert isinstance(out[key], float) and out[key] > 0, key
-    assert set(out["tta_update_s"]) == {"head", "last-k", "full"}
-    assert out["speedup_vs_reference"] == pytest.approx(
-        out["reference_update_s"] / out["tta_update_s"]["head"]
-    )
+    assert set(out["tta_update_s"]) == set(scopes)
+    scope = out["profile_tta_scope"] if out["profile_tta_scope"] in scopes else scopes[0]
+    assert out["speedup_vs_reference"] == pytest.approx(out["reference_update_s"] / out["tta_update_s"][scope])
+    by_scope = out["speedup_vs_reference_by_scope"]
+    assert set(by_scope) == set(scopes)
+    for scope in scopes:
+        assert by_scope[scope] == pytest.approx(out["reference_update_s"] / out["tta_update_s"][scope])
+    assert set(out["tta_map_regen_s"]) == set(scopes) - {"full"}
     assert out["samples"]["count"] == 31 and out["samples"]["positives"] == 2
-    assert out["peak_rss_mb_total"] >= out["peak_rss_mb"]
+    assert out["peak_rss_mb_total"] >= out.get("peak_rss_mb_this_process", out["peak_rss_mb"])
     assert out["budgets"] and all(isinstance(b["pass"], bool) for b in out["budgets"].values())
     assert out["all_pass"] == all(b["pass"] for b in out["budgets"].values())
 
@@ -54,7 +58,7 @@ def test_profile_arch_config_writes_every_figure_and_verdict(tiny_config, tmp_pa
     assert out["source"]["trunk"].startswith("torch fp32") and out["architecture"]["layers"] == 2
     assert set(out["budgets"]) == {"first_map_s", "tta_update_s", "kmeans_s", "planner_step_s", "peak_rss_mb",
                                    "min_speedup_vs_reference"}  # fmt: skip
-    assert out["budgets"]["tta_update_s"]["measured"] == out["tta_update_s"]["head"]
+    assert out["budgets"]["tta_update_s"]["measured"] == out["tta_update_s"][out["profile_tta_scope"]]
     assert "speed-up vs reference" in capsys.readouterr().out
 
 
@@ -69,10 +73,13 @@ def test_profile_bundle_compares_trunk_precisions(tmp_path):
                "--scopes", "head,last-k,full", *FAST])  # fmt: skip
     assert rc == 0
     out = json.loads(out_path.read_text())
-    _figures_are_sane(out)
+    _figures_are_sane(out, ("head", "last-k", "full"))
     assert out["source"]["trunk"] == "onnxruntime CPUExecutionProvider int8"
-    assert set(out["trunk_precisions"]) == {"fp32", "int8"}
+    assert set(out["trunk_precisions"]) == {"fp32", "int8"} == set(out["first_map_by_precision"])
     assert -1 <= out["int8_patch_cosine_min"] <= 1 and out["int8_trunk_speedup_vs_fp32"] > 0
+    probe = out["runtime_path"]  # the mission's memory, measured in a fresh process
+    assert out["peak_rss_mb"] == probe["peak_rss_mb"] >= probe["peak_rss_mb_after_first_map"] > 0
+    assert probe["precision"] == "int8" and probe["scope"] == out["profile_tta_scope"]
 
 
 def test_budget_checks_handle_maxima_minima_and_missing_figures():
