@@ -69,3 +69,41 @@ class SimClock(Clock):
             await asyncio.sleep(0)
             return
         await asyncio.sleep(seconds / self.speedup)
+
+
+class Ticker:
+    """Keeps a loop's period on a clock and measures how late it runs (openpilot's Ratekeeper).
+
+        tick = Ticker(0.5, clock)
+        while True:
+            work()
+            await tick.wait()
+
+    Deadlines are fixed (start + k * period), so the work's own duration does not stretch the
+    period. A tick that starts late counts as lagged; more than a period late, the schedule restarts
+    from now instead of catching up with a burst of ticks.
+    """
+
+    def __init__(self, period_s: float, clock: Clock) -> None:
+        if not period_s > 0:
+            raise ValueError(f"period must be > 0 s, got {period_s}")
+        self.period_s, self.clock = period_s, clock
+        self._next = clock.now() + period_s
+        self.ticks = 0
+        self.lagged = 0  # ticks that found their deadline already passed
+        self.max_lag_s = 0.0
+
+    def remaining(self) -> float:
+        """Advance to the next deadline; the clock seconds left until the current one (< 0: late)."""
+        now = self.clock.now()
+        left = self._next - now
+        self.ticks += 1
+        if left < 0:
+            self.lagged += 1
+            self.max_lag_s = max(self.max_lag_s, -left)
+        self._next = now + self.period_s if left < -self.period_s else self._next + self.period_s
+        return left
+
+    async def wait(self) -> None:
+        """Sleep until the next deadline (one event-loop turn if it has passed)."""
+        await self.clock.sleep(max(0.0, self.remaining()))

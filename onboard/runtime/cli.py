@@ -9,10 +9,16 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from onboard.config import PLANNER_NAMES
 from onboard.errors import UserError
 from onboard.runtime.run_dir import TRACK_HEADER, RunDir  # noqa: F401  (TRACK_HEADER: track.csv's columns)
+
+if TYPE_CHECKING:
+    from onboard.config import MissionConfig
+    from onboard.runtime.mission import MissionRunner
+    from onboard.runtime.records import MissionResult, StepTaken
 
 DEMO_MISSION_FILE = Path(__file__).resolve().parent.parent / "assets" / "demo" / "mission.yaml"
 # Used when the package ships no demo mission file: a SynthAVS out-of-domain episode, compact model.
@@ -158,7 +164,7 @@ def run(args) -> int:
     from onboard.runtime.assemble import build_parts
     from onboard.runtime.live_map import serve_live_map
     from onboard.runtime.mission import MissionRunner
-    from onboard.runtime.outputs import write_outputs
+    from onboard.runtime.outputs import mission_summary, write_outputs
 
     t0 = time.perf_counter()
     cfg = load_config(args)
@@ -175,18 +181,19 @@ def run(args) -> int:
         reserve_detector_port(parts)
         try:
             runner = MissionRunner(parts, out, checkpoint=checkpoint)
-        except (ValueError, KeyError, OSError) as exc:
+        except (ValueError, KeyError, TypeError, OSError) as exc:
             raise UserError(f"cannot resume from {out}/checkpoint.json: {exc}") from None
-        summary = _fly(runner, cfg, quiet=args.quiet)
+        result = _fly(runner, cfg, quiet=args.quiet)
+        summary = mission_summary(result)
     finally:
         close = getattr(parts.source, "close", None)
         if close is not None:
             close()
         if live is not None:
             live.stop()
-    summary["startup_s"] = round(runner.started_wall - t0, 3)  # config, scenario, model, map, TTA warm-up
+    summary["startup_s"] = round(result.started_wall - t0, 3)  # config, scenario, model, map, TTA warm-up
     t_out = time.perf_counter()
-    paths = write_outputs(runner, summary)
+    paths = write_outputs(result, summary)
     summary["outputs_s"] = round(time.perf_counter() - t_out, 3)
     summary["total_wall_s"] = round(time.perf_counter() - t0, 3)
     paths["summary"].write_text(json.dumps(summary, indent=2))
@@ -205,10 +212,12 @@ def run(args) -> int:
     return 0
 
 
-def _fly(runner, cfg, quiet: bool) -> dict:
+def _fly(runner: MissionRunner, cfg: MissionConfig, quiet: bool) -> MissionResult:
     if quiet:
         return asyncio.run(runner.run())
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from onboard.runtime import sinks
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[info]}"), TimeElapsedColumn(), refresh_per_second=4) as bar:  # fmt: skip
@@ -216,14 +225,13 @@ def _fly(runner, cfg, quiet: bool) -> dict:
             f"mission {cfg.name}", total=cfg.budget, completed=runner.state.steps_taken, info=""
         )
 
-        def on_step(step: int) -> None:
-            s = runner.scheduler.stats if runner.scheduler else None
-            info = f"detected {len(runner.detections)}" + (
-                f"  tta {s.applied} applied / {s.fallbacks} fallback" if s else ""
+        def on_step(rec: StepTaken) -> None:
+            info = f"detected {rec.targets_detected}" + (
+                f"  tta {rec.tta.applied} applied / {rec.tta.fallbacks} fallback" if rec.tta else ""
             )
-            bar.update(task, completed=step, info=info)
+            bar.update(task, completed=rec.step, info=info)
 
-        runner.on_step = on_step
+        runner.subscribe(sinks.Progress(on_step))
         return asyncio.run(runner.run())
 
 

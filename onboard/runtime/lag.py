@@ -16,10 +16,11 @@ stretch our own loop code blocked, whatever the machine's load.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from onboard.clock import RealClock
+from onboard.periods import LAG_INTERVAL_S as INTERVAL_S
 
-INTERVAL_S = 0.005
 WORST_KEPT = 5
 
 
@@ -53,7 +54,7 @@ class LoopLagMonitor:
     def mean_lag_s(self) -> float:
         return self._sum / self.samples if self.samples else 0.0
 
-    def report(self) -> dict:
+    def report(self) -> dict[str, Any]:
         return {
             "loop_lag_max_ms": round(1000.0 * self.max_lag_s, 3),
             "loop_lag_mean_ms": round(1000.0 * self.mean_lag_s, 3),

@@ -14,23 +14,26 @@ because the watchdog measures wall time.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
+from typing import Any
 
-from onboard.clock import Clock, RealClock
+from onboard.clock import Clock, RealClock, Ticker
+from onboard.periods import FEED_PERIOD_S
 from onboard.vehicle.base import Vehicle
 
-FEED_PERIOD_S = 0.25  # wall seconds between feeds
 SLACK_WALL_S = 1.0  # a promise is kept if the loop is back within this much wall time after it
 
 
 class Liveness:
-    def __init__(self, vehicle: Vehicle, clock: Clock, log: Callable[..., None]) -> None:
+    def __init__(
+        self, vehicle: Vehicle, clock: Clock, log: Callable[..., Any], wall: Clock | None = None
+    ) -> None:
+        """`wall`: the watchdog's time base (real time; a fake clock in tests)."""
         self.vehicle, self.clock, self.log = vehicle, clock, log
-        self._deadline_wall = time.monotonic() + SLACK_WALL_S
+        self._wall = wall or RealClock()
+        self._deadline_wall = self._wall.now() + SLACK_WALL_S
         self._lapsed = False
         self.lapses = 0
-        self._wall = RealClock()
 
     def promise(self, clock_s: float) -> None:
         """The mission loop will be back within `clock_s` mission-clock seconds."""
@@ -38,11 +41,11 @@ class Liveness:
 
     def promise_wall(self, wall_s: float) -> None:
         """The same for a wait bounded in wall seconds (a vehicle command, a planner call)."""
-        self._deadline_wall = time.monotonic() + wall_s + SLACK_WALL_S
+        self._deadline_wall = self._wall.now() + wall_s + SLACK_WALL_S
         self._lapsed = False
 
     def alive(self) -> bool:
-        return time.monotonic() <= self._deadline_wall
+        return self._wall.now() <= self._deadline_wall
 
     def tick(self) -> None:
         """One feeder turn: feed while the promise holds; report a lapse once."""
@@ -54,6 +57,7 @@ class Liveness:
             self.log("liveness_lapsed", detail="mission loop missed its promised return; watchdog not fed")
 
     async def run(self) -> None:
+        ticker = Ticker(FEED_PERIOD_S, self._wall)
         while True:
             self.tick()
-            await self._wall.sleep(FEED_PERIOD_S)
+            await ticker.wait()

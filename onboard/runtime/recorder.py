@@ -7,6 +7,7 @@ it always holds a complete, consistent state, never a half-written one.
 
 from __future__ import annotations
 
+import enum
 import json
 import os
 import time
@@ -22,6 +23,8 @@ CHECKPOINT_VERSION = 1
 
 
 def _jsonable(v: Any) -> Any:
+    if isinstance(v, enum.Enum):  # a Reason: its plain name, for the file and for every sink
+        return v.value
     if isinstance(v, np.ndarray):
         return v.tolist()
     if isinstance(v, (np.floating, np.integer)):
@@ -45,9 +48,9 @@ class EventLog:
         self._fh = self.path.open("a", encoding="utf-8")
         if torn:  # a killed run may have left half a line: keep it on its own line, start clean
             self._fh.write("\n")
-        self._sinks: list[Callable[[dict], None]] = []
+        self._sinks: list[Callable[[dict[str, Any]], None]] = []
 
-    def subscribe(self, sink: Callable[[dict], None]) -> None:
+    def subscribe(self, sink: Callable[[dict[str, Any]], None]) -> None:
         """Call `sink(record)` for every record from now on (on the mission loop: keep it quick)."""
         self._sinks.append(sink)
 
@@ -102,14 +105,14 @@ def fsync_file(path: Path) -> None:
         pass  # replaced again meanwhile, or a filesystem without directory fsync: the next one covers it
 
 
-def read_checkpoint(out_dir: Path) -> dict | None:
+def read_checkpoint(out_dir: Path) -> dict[str, Any] | None:
     from onboard.runtime.run_dir import RunDir
 
     p = RunDir(out_dir).checkpoint
     if not p.exists():
         return None
     try:
-        data = json.loads(p.read_text())
+        data: dict[str, Any] = json.loads(p.read_text())
     except ValueError as exc:
         from onboard.errors import UserError
 
@@ -118,4 +121,4 @@ def read_checkpoint(out_dir: Path) -> dict | None:
         from onboard.errors import UserError
 
         raise UserError(f"{p}: checkpoint version {data.get('version')!r} not supported")
-    return data
+    return dict(data)

@@ -12,24 +12,50 @@ from __future__ import annotations
 
 import asyncio
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
 
-from onboard.clock import Clock
+from onboard.clock import Clock, Ticker
 from onboard.config import SafetyConfig
 from onboard.core.grid import GeoGrid
+from onboard.periods import WATCH_PERIOD_S
 from onboard.vehicle.base import (
     GeoPoint,
     Vehicle,
+    VehicleError,
     VehicleFailsafe,
     VehicleLinkLost,
     VehicleModeTakeover,
     VehicleWatchdogExpired,
 )
 
-WATCH_PERIOD_S = 0.5  # clock seconds between telemetry samples
+TrackSink = Callable[[tuple[float, float, float, float]], None]
+
+
+class Reason(str, enum.Enum):
+    """Why a mission ends or reacts. A str, so records and summary.json carry the plain name."""
+
+    BUDGET_END = "budget_end"  # the normal end, not a safety reason: return and land
+    LOW_BATTERY = "low_battery"
+    LINK_LOST = "link_lost"
+    GEOFENCE_BREACH = "geofence_breach"  # the vehicle is outside the fence
+    GEOFENCE_BLOCK = "geofence_block"  # a command outside the fence was refused (never sent)
+    WATCHDOG = "watchdog"  # the vehicle's stall watchdog fired
+    PX4_FAILSAFE = "px4_failsafe"
+    MODE_TAKEOVER = "mode_takeover"
+    PLANNER_STALL = "planner_stall"  # no valid next cell in time
+    ARRIVAL_TIMEOUT = "arrival_timeout"
+    VEHICLE_ERROR = "vehicle_error"
+    RUNTIME_ERROR = "runtime_error"  # a bug or unexpected failure in the loop
+    PREFLIGHT_REFUSED = "preflight_refused"  # the runtime refused to take off (exit 2)
+    PREFLIGHT_FAILED = "preflight_failed"  # the vehicle failed getting ready, arming or taking off
+
+    def __str__(self) -> str:
+        return self.value
 
 
 class Reaction(enum.Enum):
@@ -39,28 +65,42 @@ class Reaction(enum.Enum):
     DISARM = "disarm"  # never left the ground: disarm if armed
 
 
-# reason -> reaction in the air (on the ground every reason disarms: nothing to bring back).
-REACTIONS: dict[str, Reaction] = {
-    "low_battery": Reaction.RETURN,
-    "mode_takeover": Reaction.YIELD,
-    "px4_failsafe": Reaction.YIELD,
-    "preflight_refused": Reaction.DISARM,
-    "preflight_failed": Reaction.DISARM,
+# reason -> reaction in the air (on the ground every reason disarms: nothing to bring back). Every
+# reason has its row (a test checks): a new reason is a decision, not a default.
+REACTIONS: dict[Reason, Reaction] = {
+    Reason.BUDGET_END: Reaction.RETURN,
+    Reason.LOW_BATTERY: Reaction.RETURN,
+    Reason.LINK_LOST: Reaction.HOLD_THEN_RETURN,
+    Reason.GEOFENCE_BREACH: Reaction.HOLD_THEN_RETURN,
+    Reason.GEOFENCE_BLOCK: Reaction.HOLD_THEN_RETURN,
+    Reason.WATCHDOG: Reaction.HOLD_THEN_RETURN,
+    Reason.PX4_FAILSAFE: Reaction.YIELD,
+    Reason.MODE_TAKEOVER: Reaction.YIELD,
+    Reason.PLANNER_STALL: Reaction.HOLD_THEN_RETURN,
+    Reason.ARRIVAL_TIMEOUT: Reaction.HOLD_THEN_RETURN,
+    Reason.VEHICLE_ERROR: Reaction.HOLD_THEN_RETURN,
+    Reason.RUNTIME_ERROR: Reaction.HOLD_THEN_RETURN,
+    Reason.PREFLIGHT_REFUSED: Reaction.DISARM,
+    Reason.PREFLIGHT_FAILED: Reaction.DISARM,
 }
-DEFAULT_REACTION = Reaction.HOLD_THEN_RETURN  # link lost, geofence, watchdog, planner stall, errors
 
 
 # A vehicle's sticky fault -> the reason the watch reports (subclasses before their base class).
-FAULT_REASONS: tuple[tuple[type, str], ...] = (
-    (VehicleWatchdogExpired, "watchdog"),
-    (VehicleFailsafe, "px4_failsafe"),
-    (VehicleModeTakeover, "mode_takeover"),
-    (VehicleLinkLost, "link_lost"),
+FAULT_REASONS: tuple[tuple[type[VehicleError], Reason], ...] = (
+    (VehicleWatchdogExpired, Reason.WATCHDOG),
+    (VehicleFailsafe, Reason.PX4_FAILSAFE),
+    (VehicleModeTakeover, Reason.MODE_TAKEOVER),
+    (VehicleLinkLost, Reason.LINK_LOST),
 )
 
 
-def reaction_for(reason: str, in_air: bool) -> Reaction:
-    return REACTIONS.get(reason, DEFAULT_REACTION) if in_air else Reaction.DISARM
+def reaction_for(reason: Reason, in_air: bool) -> Reaction:
+    return REACTIONS[reason] if in_air else Reaction.DISARM
+
+
+def fault_reason(fault: VehicleError) -> Reason | None:
+    """The reason a vehicle's sticky fault stands for (None: not one the watch reacts to)."""
+    return next((r for kind, r in FAULT_REASONS if isinstance(fault, kind)), None)
 
 
 class GeofenceViolation(RuntimeError):
@@ -130,18 +170,18 @@ class TelemetryWatch:
     """Samples telemetry every WATCH_PERIOD_S clock seconds; sets `tripped` with a reason."""
 
     def __init__(self, vehicle: Vehicle, clock: Clock, cfg: SafetyConfig, fence: Geofence,
-                 stats: FlightStats | None = None, log=None) -> None:  # fmt: skip
+                 stats: FlightStats | None = None, log: Callable[..., Any] | None = None) -> None:  # fmt: skip
         self.vehicle, self.clock, self.cfg, self.fence = vehicle, clock, cfg, fence
         self.stats = stats or FlightStats()
         self.log = log or (lambda *a, **k: None)
         self.tripped = asyncio.Event()
-        self.reason: str | None = None
+        self.reason: Reason | None = None
         self.detail = ""
         self.armed_checks = False  # battery / fence checks only once the mission is flying
         self._last: tuple[float, float, float, float] | None = None
-        self.track_sink = None  # optional callable(point): append the track to a file as it grows
+        self.track_sink: TrackSink | None = None  # append the track to a file as it grows
 
-    def trip(self, reason: str, detail: str) -> None:
+    def trip(self, reason: Reason, detail: str) -> None:
         if self.reason is None:
             self.reason, self.detail = reason, detail
             self.log("safety", reason=reason, detail=detail)
@@ -152,16 +192,16 @@ class TelemetryWatch:
         tel = self.vehicle.telemetry()  # this thread waited for the GIL in between (big speed-ups)
         fault = self.vehicle.fault  # sticky vehicle-side verdicts come first: they stop all commanding
         if fault is not None:
-            reason = next((r for kind, r in FAULT_REASONS if isinstance(fault, kind)), None)
+            reason = fault_reason(fault)
             if reason is not None:
                 self.trip(reason, str(fault))
                 return
         if not tel.connected:
-            self.trip("link_lost", "vehicle reports no connection")
+            self.trip(Reason.LINK_LOST, "vehicle reports no connection")
             return
         # Staleness only counts in flight: before take-off some vehicles (MAVSDK) have no stamp yet.
         if self.armed_checks and now - tel.stamp > self.cfg.link_timeout_s:
-            self.trip("link_lost", f"no telemetry for {now - tel.stamp:.1f} s")
+            self.trip(Reason.LINK_LOST, f"no telemetry for {now - tel.stamp:.1f} s")
             return
         pos = tel.position
         if pos is not None:
@@ -181,13 +221,14 @@ class TelemetryWatch:
             return
         if tel.battery_pct is not None and tel.battery_pct < self.cfg.battery_reserve_pct:
             self.trip(
-                "low_battery",
+                Reason.LOW_BATTERY,
                 f"battery {tel.battery_pct:.1f} % below reserve {self.cfg.battery_reserve_pct:g} %",
             )
         elif pos is not None and tel.in_air and (why := self.fence.violation(pos)) is not None:
-            self.trip("geofence_breach", why)
+            self.trip(Reason.GEOFENCE_BREACH, why)
 
     async def run(self) -> None:
+        tick = Ticker(WATCH_PERIOD_S, self.clock)
         while True:
             self.sample()
-            await self.clock.sleep(WATCH_PERIOD_S)
+            await tick.wait()

@@ -21,9 +21,9 @@ from onboard.config import LiveMapConfig, load_mission, load_profile
 from onboard.core.grid import GeoGrid
 from onboard.errors import UserError
 from onboard.runtime.live_map import LiveMapServer, LiveMapState, serve_live_map
+from tests.fakes.mission import BOUNDS, blob_map
 
 from .chromium_cdp import Chromium, find_chromium
-from .fakes import BOUNDS, blob_map
 
 DOCS_IMG = Path(__file__).resolve().parents[2] / "docs" / "img" / "live_map.png"
 
@@ -142,6 +142,7 @@ def test_page_in_headless_chromium_updates_as_the_demo_flies(tmp_path):
     from onboard.runtime.assemble import build_parts
     from onboard.runtime.cli import DEMO_MISSION_FILE
     from onboard.runtime.mission import MissionRunner
+    from onboard.runtime.outputs import mission_summary
 
     cfg = load_mission(DEMO_MISSION_FILE)
     cfg = dataclasses.replace(cfg, budget=30, output_dir=tmp_path / "out", tta=dataclasses.replace(cfg.tta, period_steps=8),
@@ -167,7 +168,7 @@ def test_page_in_headless_chromium_updates_as_the_demo_flies(tmp_path):
             while not flight.done():
                 seen_steps.add(int(await browser.eval("document.body.dataset.step")))
                 await asyncio.sleep(0.05)
-            summary = flight.result()
+            summary = mission_summary(flight.result())
             await browser.wait_for("document.getElementById('status').textContent.startsWith('mission ended')", 10,
                                    "the mission's end")  # fmt: skip
             page = await browser.eval("""({step: document.getElementById('step').textContent,

@@ -12,11 +12,10 @@ import pytest
 
 from onboard.runtime.map_render import HEADER_PX, PANEL_PX
 from onboard.runtime.mission import MissionAbort, MissionRunner
-from onboard.runtime.outputs import write_outputs
+from onboard.runtime.outputs import mission_summary, write_outputs
 from onboard.vehicle.base import GeoPoint
 from onboard.vehicle.sim_vehicle import SimVehicleParams
-
-from .fakes import BOUNDS, FakeTTA, FaultyPlanner, at_step, blob_map, make_parts, mission_cfg
+from tests.fakes.mission import BOUNDS, FakeTTA, FaultyPlanner, at_step, blob_map, make_parts, mission_cfg
 
 
 def events(runner) -> list[dict]:
@@ -26,7 +25,7 @@ def events(runner) -> list[dict]:
 def run(runner, *extra):
     async def main():
         results = await asyncio.gather(runner.run(), *extra)
-        return results[0]
+        return mission_summary(results[0])
 
     return asyncio.run(main())
 
@@ -63,7 +62,7 @@ def test_mission_flies_budget_applies_tta_and_writes_outputs(tmp_path):
 
     assert tuple(summary["bench"]) == BENCH_KEYS and summary["bench"]["found_pct"] == summary["found_pct"]
     assert "found_pct_bot5" not in summary and summary["bench"]["found_pct_bot5"] is None  # one episode
-    paths = write_outputs(runner, summary)
+    paths = write_outputs(runner.result(), summary)
     for p in paths.values():
         assert p.exists() and p.stat().st_size > 0
     geo = json.loads(paths["geojson"].read_text())
@@ -144,7 +143,7 @@ def test_no_command_outside_the_fence_or_above_the_altitude_limit(tmp_path):
     async def attempt(point):
         n_before = len(runner.vehicle.commands)
         with pytest.raises(MissionAbort) as info:
-            await runner._goto(point)
+            await runner.ops.goto(point)
         assert len(runner.vehicle.commands) == n_before  # nothing was sent
         return info.value.reason
 
@@ -209,7 +208,7 @@ def test_preflight_failure_ends_cleanly_on_the_ground(tmp_path):
     summary = run(runner)
     assert summary["end_reason"] == "preflight_failed" and "battery empty" in summary["end_detail"]
     assert summary["steps"] == 0 and runner.vehicle.commands == []  # nothing was commanded
-    paths = write_outputs(runner, summary)
+    paths = write_outputs(runner.result(), summary)
     assert json.loads(paths["summary"].read_text())["end_reason"] == "preflight_failed"
 
 

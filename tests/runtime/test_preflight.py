@@ -10,8 +10,8 @@ import pytest
 from onboard.core.grid import GeoGrid
 from onboard.runtime import preflight
 from onboard.runtime.mission import MissionRunner
-
-from .fakes import BOUNDS, make_parts, mission_cfg
+from onboard.runtime.outputs import mission_summary
+from tests.fakes.mission import BOUNDS, make_parts, mission_cfg
 
 
 def test_leg_time_trapezoid_and_triangle():
@@ -43,7 +43,7 @@ def test_estimate_bounds_the_simulated_flight(tmp_path):
     cfg = mission_cfg(tmp_path, budget=20, tta={"enabled": False})
     # a finite speed-up: on SimClock(inf) every task's sleep advances the time, so waits overlap
     runner = MissionRunner(make_parts(cfg, speedup=200), cfg.output_dir)
-    summary = asyncio.run(runner.run())
+    summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "budget_end"
     ev = [json.loads(line) for line in (cfg.output_dir / "events.jsonl").read_text().splitlines()]
     steps = [e["t"] for e in ev if e["event"] == "step"]
@@ -57,7 +57,7 @@ def test_estimate_bounds_the_simulated_flight(tmp_path):
 def test_too_big_a_budget_is_refused_before_arming_or_capped(tmp_path):
     cfg = mission_cfg(tmp_path, budget=400, flight={"endurance_min": 10.0})
     runner = MissionRunner(make_parts(cfg), cfg.output_dir)
-    summary = asyncio.run(runner.run())
+    summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "preflight_refused" and "at most" in summary["end_detail"]
     assert runner.vehicle.commands == []  # nothing armed
     fits = int(summary["end_detail"].split("at most ")[1].split()[0])
@@ -67,6 +67,6 @@ def test_too_big_a_budget_is_refused_before_arming_or_capped(tmp_path):
     capped = mission_cfg(tmp_path / "cap", budget=400, flight={"endurance_min": 10.0, "energy_check": "cap"},
                          output_dir=str(tmp_path / "cap" / "out"))  # fmt: skip
     runner = MissionRunner(make_parts(capped, speedup=400), capped.output_dir)
-    summary = asyncio.run(runner.run())
+    summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "budget_end" and summary["steps"] == fits
     assert summary["min_battery_pct"] >= capped.safety.battery_reserve_pct  # the cap was honest

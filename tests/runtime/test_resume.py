@@ -12,15 +12,15 @@ import time
 from pathlib import Path
 
 from onboard.runtime.mission import MissionRunner
+from onboard.runtime.outputs import mission_summary
 from onboard.runtime.recorder import read_checkpoint
-
-from .fakes import FakeTTA, make_parts, mission_cfg
+from tests.fakes.mission import FakeTTA, make_parts, mission_cfg
 
 TESTS_DIR = Path(__file__).resolve().parent.parent
 WORKER = """
 import asyncio, sys, pathlib
 sys.path.insert(0, {tests!r})
-from runtime.fakes import FakeTTA, make_parts, mission_cfg
+from tests.fakes.mission import FakeTTA, make_parts, mission_cfg
 from onboard.runtime.mission import MissionRunner
 tmp = pathlib.Path({tmp!r})
 cfg = mission_cfg(tmp, budget=60)
@@ -41,7 +41,7 @@ def step_events(out: Path) -> list[dict]:
 def test_killed_mission_resumes_without_losing_measurements(tmp_path):
     cfg = mission_cfg(tmp_path, budget=60)
     out = cfg.output_dir
-    proc = subprocess.Popen([sys.executable, "-c", WORKER.format(tests=str(TESTS_DIR), tmp=str(tmp_path))])
+    proc = subprocess.Popen([sys.executable, "-c", WORKER.format(tests=str(TESTS_DIR.parent), tmp=str(tmp_path))])
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -61,7 +61,7 @@ def test_killed_mission_resumes_without_losing_measurements(tmp_path):
     killed_steps = step_events(out)
 
     runner = MissionRunner(make_parts(cfg, speedup=150, tta=FakeTTA()), out, checkpoint=killed)
-    summary = asyncio.run(runner.run())
+    summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "budget_end" and summary["steps"] == 60 and summary["sessions"] == 2
     final = read_checkpoint(out)
     k = len(killed["counts"])
@@ -93,7 +93,7 @@ def test_resumed_mission_makes_the_unkilled_runs_decisions(tmp_path):
         (tmp_path / sub).mkdir()
     whole_cfg = mission_cfg(tmp_path / "whole", budget=30, tta={"enabled": False})
     whole = MissionRunner(_flat_parts(whole_cfg), whole_cfg.output_dir)
-    assert asyncio.run(whole.run())["end_reason"] == "budget_end"
+    assert asyncio.run(whole.run()).end_reason == "budget_end"
 
     cfg = mission_cfg(tmp_path / "killed", budget=30, tta={"enabled": False})
     first = MissionRunner(_flat_parts(cfg), cfg.output_dir)
@@ -109,7 +109,7 @@ def test_resumed_mission_makes_the_unkilled_runs_decisions(tmp_path):
     ck = read_checkpoint(cfg.output_dir)
     assert not ck["finished"] and len(ck["counts"]) == 13
     resumed = MissionRunner(_flat_parts(cfg), cfg.output_dir, checkpoint=ck)
-    assert asyncio.run(resumed.run())["end_reason"] == "budget_end"
+    assert asyncio.run(resumed.run()).end_reason == "budget_end"
     assert resumed.state.trajectory == whole.state.trajectory
     kinds = [json.loads(line)["event"] for line in (cfg.output_dir / "events.jsonl").read_text().splitlines()]
     assert "resume_replay_diverged" not in kinds and kinds.count("mission_start") == 2

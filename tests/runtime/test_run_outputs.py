@@ -18,9 +18,9 @@ from onboard.runtime import map_render
 from onboard.runtime.cli import TRACK_HEADER, _report
 from onboard.runtime.map_render import HEADER_PX, PANEL_PX, FrameInfo, FrameRenderer, map_version_words
 from onboard.runtime.mission import MissionRunner, read_track
-from onboard.runtime.outputs import write_outputs
+from onboard.runtime.outputs import mission_summary, write_outputs
+from tests.fakes.mission import make_parts, mission_cfg
 
-from .fakes import make_parts, mission_cfg
 from .tiny_bundle import make_tiny_bundle
 
 
@@ -57,9 +57,10 @@ def test_a_run_that_never_flew_lists_only_the_files_it_wrote(tmp_path, capsys):
     cfg = mission_cfg(tmp_path)
     runner = MissionRunner(make_parts(cfg), cfg.output_dir)
     runner.vehicle.set_battery(0.0)  # the vehicle never reports ready: ends before the first step
-    summary = asyncio.run(runner.run())
+    result = asyncio.run(runner.run())
+    summary = mission_summary(result)
     assert summary["steps"] == 0 and not runner.counts
-    paths = write_outputs(runner, summary)
+    paths = write_outputs(result, summary)
     assert set(paths) == {"summary", "events"} and all(p.exists() for p in paths.values())
     for name in ("map_start.png", "map_end.png", "mission.gif", "mission.geojson"):
         assert not (cfg.output_dir / name).exists()

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from onboard.core.grid import GeoGrid
-from onboard.runtime.safety import DEFAULT_REACTION, Geofence, Reaction, reaction_for
-from onboard.vehicle.base import GeoPoint
-
-from .fakes import BOUNDS
+from onboard.runtime.safety import REACTIONS, Geofence, Reaction, Reason, fault_reason, reaction_for
+from onboard.vehicle.base import (
+    GeoPoint,
+    VehicleError,
+    VehicleFailsafe,
+    VehicleLinkLost,
+    VehicleModeTakeover,
+    VehicleWatchdogExpired,
+)
+from tests.fakes.mission import BOUNDS
 
 
 def test_fence_grows_to_hold_home_and_the_corridor():
@@ -35,16 +43,42 @@ def test_fence_grows_to_hold_home_and_the_corridor():
 @pytest.mark.parametrize(
     "reason, in_air, reaction",
     [
-        ("low_battery", True, Reaction.RETURN),
-        ("mode_takeover", True, Reaction.YIELD),
-        ("px4_failsafe", True, Reaction.YIELD),
-        ("watchdog", True, Reaction.HOLD_THEN_RETURN),
-        ("link_lost", True, Reaction.HOLD_THEN_RETURN),
-        ("geofence_breach", True, Reaction.HOLD_THEN_RETURN),
-        ("preflight_refused", False, Reaction.DISARM),
-        ("low_battery", False, Reaction.DISARM),  # on the ground there is nothing to bring back
+        (Reason.LOW_BATTERY, True, Reaction.RETURN),
+        (Reason.BUDGET_END, True, Reaction.RETURN),
+        (Reason.MODE_TAKEOVER, True, Reaction.YIELD),
+        (Reason.PX4_FAILSAFE, True, Reaction.YIELD),
+        (Reason.WATCHDOG, True, Reaction.HOLD_THEN_RETURN),
+        (Reason.LINK_LOST, True, Reaction.HOLD_THEN_RETURN),
+        (Reason.GEOFENCE_BREACH, True, Reaction.HOLD_THEN_RETURN),
+        (Reason.PLANNER_STALL, True, Reaction.HOLD_THEN_RETURN),
+        (Reason.RUNTIME_ERROR, True, Reaction.HOLD_THEN_RETURN),
+        (Reason.PREFLIGHT_REFUSED, True, Reaction.DISARM),
+        (Reason.PREFLIGHT_REFUSED, False, Reaction.DISARM),
+        (Reason.LOW_BATTERY, False, Reaction.DISARM),  # on the ground there is nothing to bring back
+        (Reason.WATCHDOG, False, Reaction.DISARM),
     ],
 )
 def test_reaction_table(reason, in_air, reaction):
     assert reaction_for(reason, in_air) is reaction
-    assert DEFAULT_REACTION is Reaction.HOLD_THEN_RETURN
+
+
+def test_every_reason_has_its_row_and_reads_as_its_name():
+    assert set(REACTIONS) == set(Reason)  # a new reason is a decision, not a default
+    assert Reason("link_lost") is Reason.LINK_LOST and str(Reason.LINK_LOST) == "link_lost"
+    assert f"{Reason.GEOFENCE_BLOCK}" == "geofence_block" and json.dumps(Reason.WATCHDOG) == '"watchdog"'
+    with pytest.raises(ValueError):
+        Reason("safety")
+
+
+@pytest.mark.parametrize(
+    "fault, reason",
+    [
+        (VehicleWatchdogExpired("starved"), Reason.WATCHDOG),
+        (VehicleFailsafe("RTL"), Reason.PX4_FAILSAFE),
+        (VehicleModeTakeover("POSCTL"), Reason.MODE_TAKEOVER),
+        (VehicleLinkLost("no heartbeat"), Reason.LINK_LOST),
+        (VehicleError("refused"), None),  # an ordinary command failure is no sticky verdict
+    ],
+)
+def test_fault_reasons_subclasses_first(fault, reason):
+    assert fault_reason(fault) is reason

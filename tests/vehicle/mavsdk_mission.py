@@ -19,6 +19,7 @@ from onboard.clock import RealClock, SimClock
 from onboard.config import load_profile, parse_mission
 from onboard.runtime.assemble import build_parts
 from onboard.runtime.mission import MissionParts, MissionRunner, read_track
+from onboard.runtime.outputs import mission_summary
 from onboard.vehicle.mavsdk_vehicle import MavsdkVehicle, MavsdkVehicleConfig
 from tests.vehicle.conftest import free_udp_port
 
@@ -85,7 +86,7 @@ def fly(flight: Flight, *concurrent) -> dict:
 
     async def main():
         results = await asyncio.gather(flight.runner.run(), *concurrent)
-        return results[0]
+        return mission_summary(results[0])
 
     return asyncio.run(main())
 

@@ -44,8 +44,8 @@ def test_mission_with_real_tta_through_mavsdk_against_sitl_lite(tmp_path, sitl_f
     assert r.counts == state.new_per_step
     assert summary["targets_detected"] == len(state.found) == kinds.count("detection")
     for d in r.detections:
-        assert grid.bounds.min_lat <= d["lat"] <= grid.bounds.max_lat
-        assert grid.bounds.min_lon <= d["lon"] <= grid.bounds.max_lon
+        assert grid.bounds.min_lat <= d.lat <= grid.bounds.max_lat
+        assert grid.bounds.min_lon <= d.lon <= grid.bounds.max_lon
 
     # each step was sensed at its cell centre (within the arrival radius)
     steps = [e for e in ev if e["event"] == "step"]
@@ -83,7 +83,7 @@ def test_mission_with_real_tta_through_mavsdk_against_sitl_lite(tmp_path, sitl_f
     assert not st.armed and not st.in_air
     assert grid.distance_m((st.lat, st.lon), home[:2]) < 1.0
     assert f.vehicle.fault is None
-    paths = write_outputs(r, summary)  # the usual outputs from a MAVLink flight
+    paths = write_outputs(r.result(), summary)  # the usual outputs from a MAVLink flight
     assert all(p.stat().st_size > 0 for p in paths.values())
     assert udp_port_is_free(f.port) and adapter_threads() == []  # MAVSDK's socket, watchdog, executor
 

@@ -48,7 +48,7 @@ def assert_clean_end(f, summary: dict) -> None:
     kinds = f.kinds()
     assert kinds[0] == "mission_start" and kinds[-1] == "mission_end"
     assert kinds.count("step") == len(f.runner.counts) == summary["steps"] + (1 if f.runner.counts else 0)
-    paths = write_outputs(f.runner, summary)
+    paths = write_outputs(f.runner.result(), summary)
     written = paths.values() if f.runner.counts else (paths["summary"], paths["events"])  # no map: no frames
     assert all(p.stat().st_size > 0 for p in written)
     assert udp_port_is_free(f.port), "MAVSDK kept the vehicle's UDP port"

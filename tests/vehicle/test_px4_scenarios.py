@@ -24,6 +24,7 @@ from onboard.core.episode import EpisodeState
 from onboard.planners import make_planner
 from onboard.runtime.assemble import build_parts
 from onboard.runtime.mission import MissionRunner
+from onboard.runtime.outputs import mission_summary
 from onboard.runtime.recorder import read_checkpoint
 from onboard.vehicle.mavsdk_vehicle import MavsdkVehicle, MavsdkVehicleConfig
 from tests.vehicle.conftest import free_udp_port
@@ -184,7 +185,7 @@ def test_C1_kill_mid_leg_and_resume_flies_the_unkilled_trajectory(tmp_path, sitl
     _kill_at(f, 4, 0.2)
     assert f.sitl.state().in_air  # PX4 finishes the reposition and hovers
     runner, parts = _resumed(f, 20.0)
-    summary = asyncio.run(runner.run())
+    summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "budget_end" and summary["sessions"] == 2
     # the run never killed: the same planner on the same map (no TTA: the map never changes)
     state = EpisodeState(targets=[], start=parts.start_cell, budget=budget)
@@ -212,7 +213,7 @@ def test_R_resume_at_step_0_arms_the_watchdog_again(tmp_path, sitl_factory):
         task = asyncio.ensure_future(runner.run())
         await sensed(runner, 3)
         armed.append(parts.vehicle._watchdog is not None and parts.vehicle._watchdog.armed)
-        return await task
+        return mission_summary(await task)
 
     summary = asyncio.run(main())
     assert armed == [True] and summary["end_reason"] == "budget_end" and parts.vehicle.fault is None
