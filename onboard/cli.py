@@ -3,7 +3,9 @@
 Each command module exposes `register(subparsers)` (or the function named after its ':' in
 COMMANDS), which adds its parser and sets
 `func=callable(args) -> int`. Errors meant for the user raise `UserError`: printed as one
-line, exit code 2, no traceback.
+line, exit code 2, no traceback. A command whose module fails to import (a missing optional
+dependency, a broken install) stays listed: `--help` shows why, and running it prints that one
+line and exits 2.
 """
 
 from __future__ import annotations
@@ -38,7 +40,10 @@ def version() -> str:
         return "unknown (not installed; pip install -e .)"
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+def build_parser(
+    only: str | None = None, unavailable: dict[str, str] | None = None
+) -> argparse.ArgumentParser:
+    """The parser; `unavailable` (if given) receives command -> why for commands whose import failed."""
     parser = argparse.ArgumentParser(
         prog="searchtta",
         description=(
@@ -55,18 +60,28 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         module_name, _, function = entry.partition(":")
         try:
             module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and module_name.startswith(exc.name):
-                continue  # command not built yet
-            raise
+        except Exception as exc:  # ImportError, or the module raised while importing
+            why = _first_line(f"{type(exc).__name__}: {exc}")
+            sub.add_parser(name, help=f"(unavailable: {why})", add_help=False)
+            if unavailable is not None:
+                unavailable[name] = why
+            continue
         getattr(module, function or "register")(sub)
     return parser
+
+
+def _first_line(text: str) -> str:
+    return (text.strip().splitlines() or ["import failed"])[0]
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     first = next((a for a in argv if not a.startswith("-")), None)
-    parser = build_parser(only=first if first in {n for _, n in COMMANDS} else None)
+    unavailable: dict[str, str] = {}
+    parser = build_parser(only=first if first in {n for _, n in COMMANDS} else None, unavailable=unavailable)
+    if first in unavailable:  # before parsing: its own arguments are unknown
+        print(f"searchtta {first}: unavailable: {unavailable[first]}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -34,7 +34,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from dataclasses import dataclass
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError, MavsdkError
@@ -44,8 +43,9 @@ from mavsdk.asyncio.plugins.offboard import Offboard, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import Telemetry as TelemetrySync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from onboard.clock import Clock, RealClock
+from onboard.clock import Clock, RealClock, Ticker
 from onboard.errors import UserError
+from onboard.periods import MAVSDK_POLL_S as POLL_S
 from onboard.vehicle.base import GeoPoint, Telemetry, Vehicle, VehicleError, VehicleLinkLost
 from onboard.vehicle.mavsdk_monitor import FaultMonitor, VehicleWatchdogExpired
 from onboard.vehicle.mavsdk_offboard import OffboardSetpoints, check_offboard_inputs
@@ -55,7 +55,6 @@ from onboard.vehicle.mavsdk_watchdog import WATCHDOG_ACTIONS, StallWatchdog
 
 log = logging.getLogger(__name__)
 GOTO_METHODS = ("goto_location", "offboard")
-POLL_S = 0.05  # wall seconds
 HEARTBEAT_PERIOD_S = 1.0  # PX4 sends HEARTBEAT (and with it the mode) at 1 Hz
 # PX4 validates the inclusion fence once it sets home at arming (recorded: its STATUSTEXT ~0.6 s
 # after "Armed"); the runtime waits this long after arming before it downloads the fence to check.
@@ -99,11 +98,14 @@ class MavsdkVehicleConfig:
 
 
 class MavsdkVehicle(Vehicle):
-    def __init__(self, config: MavsdkVehicleConfig | None = None, clock: Clock | None = None) -> None:
+    def __init__(self, config: MavsdkVehicleConfig | None = None, clock: Clock | None = None,
+                 wall: Clock | None = None) -> None:  # fmt: skip
+        """`clock`: the mission's (telemetry stamps); `wall`: MAVLink's time base - the adapter's
+        polls, deadlines, fault monitor and stall watchdog (real time; a fake clock in tests)."""
         self.config = config or MavsdkVehicleConfig()
         self._clock = clock or RealClock()
-        self._wall = RealClock()  # the adapter's own polls: MAVLink timing is wall time
-        self._streams = TelemetryStreams(self._clock, self._on_change)
+        self._wall = wall or RealClock()
+        self._streams = TelemetryStreams(self._clock, self._on_change, wall=self._wall.now)
         c = self.config
         self._monitor = FaultMonitor(self._streams, c.link_timeout_s, c.mode_grace_s, c.link_settle_s,
                                      self._on_fault)  # fmt: skip
@@ -161,7 +163,7 @@ class MavsdkVehicle(Vehicle):
         self._tasks = self._streams.start(self._telemetry, self._system)
         self._tasks.append(asyncio.get_running_loop().create_task(self._watch(), name="mavsdk-monitor"))
         if cfg.watchdog_timeout_s is not None:
-            self._watchdog = StallWatchdog(cfg.watchdog_timeout_s, self._watchdog_expired)
+            self._watchdog = StallWatchdog(cfg.watchdog_timeout_s, self._watchdog_expired, now=self._wall.now)
             self._watchdog.start()
         for companion in self.companions:
             companion.attach(sync)
@@ -203,10 +205,11 @@ class MavsdkVehicle(Vehicle):
         return self._monitor.fault
 
     async def _watch(self) -> None:
+        tick = Ticker(POLL_S, self._wall)
         while True:
             self._monitor.check_link()
             self._monitor.check_mode()
-            await self._wall.sleep(POLL_S)
+            await tick.wait()
 
     def _on_change(self, kind: str) -> None:
         self._monitor.on_change(kind)
@@ -287,18 +290,18 @@ class MavsdkVehicle(Vehicle):
 
     async def wait_ready(self, timeout_s: float) -> None:
         self._guard()
-        deadline = time.monotonic() + timeout_s
+        deadline = self._wall.now() + timeout_s
         while missing := self._streams.missing():
-            if time.monotonic() > deadline:
+            if self._wall.now() > deadline:
                 raise VehicleError(f"vehicle not ready after {timeout_s:g} s: {', '.join(missing)}"
                                    f"{self._streams.last_text()}")  # fmt: skip
             await self._wall.sleep(POLL_S)
 
     async def _wait_until(self, cond, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = self._wall.now() + timeout_s
         while not cond():
             self._guard()
-            if time.monotonic() > deadline:
+            if self._wall.now() > deadline:
                 raise VehicleError(f"{what} within {timeout_s:g} s{self._streams.last_text()}")
             self.feed_watchdog()  # we are waiting on purpose, not stalled
             await self._wall.sleep(POLL_S)
@@ -327,7 +330,7 @@ class MavsdkVehicle(Vehicle):
         if self._watchdog:
             self._watchdog.arm()
         target = altitude_m - self.config.altitude_tolerance_m
-        sent, seen_takeoff = time.monotonic(), False
+        sent, seen_takeoff = self._wall.now(), False
 
         def reached() -> bool:
             nonlocal seen_takeoff
@@ -335,7 +338,7 @@ class MavsdkVehicle(Vehicle):
             seen_takeoff |= mode == "TAKEOFF"
             # PX4 ends AUTO.TAKEOFF in HOLD once at altitude; commanding earlier would cut it short. The
             # mode comes with the 1 Hz HEARTBEAT: a HOLD read before TAKEOFF showed is the old mode.
-            shown = seen_takeoff or time.monotonic() - sent > HEARTBEAT_PERIOD_S + 0.5
+            shown = seen_takeoff or self._wall.now() - sent > HEARTBEAT_PERIOD_S + 0.5
             done = mode != "TAKEOFF" and shown
             return pos is not None and self._telem.in_air and pos.rel_alt_m >= target and done
 
@@ -413,11 +416,11 @@ class MavsdkVehicle(Vehicle):
 
     async def wait_disarmed(self, timeout_s: float) -> None:
         """Wait until PX4 has landed and disarmed (after land / return to launch)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = self._wall.now() + timeout_s
         while self._telem.armed:
             if not self._telem.connected:
                 raise VehicleLinkLost("link to the vehicle lost while waiting for it to land")
-            if time.monotonic() > deadline:
+            if self._wall.now() > deadline:
                 raise VehicleError(f"vehicle still armed after {timeout_s:g} s{self._streams.last_text()}")
             await self._wall.sleep(POLL_S)
 

@@ -15,23 +15,30 @@ import threading
 import time
 from collections.abc import Callable
 
+from onboard.periods import STALL_WATCHDOG_PERIOD_S
+
 log = logging.getLogger(__name__)
 
 WATCHDOG_ACTIONS = ("hold", "rtl")
 
 
 class StallWatchdog:
-    """Calls `on_expire()` once when armed and not fed for `timeout_s` wall seconds."""
+    """Calls `on_expire(starved_s)` once when armed and not fed for `timeout_s` wall seconds.
 
-    def __init__(self, timeout_s: float, on_expire: Callable[[float], None], period_s: float = 0.05) -> None:
+    `now` is the wall clock (a fake one in tests, which call `check()` instead of starting the
+    thread); the thread runs `check()` every `period_s`."""
+
+    def __init__(self, timeout_s: float, on_expire: Callable[[float], None],
+                 period_s: float = STALL_WATCHDOG_PERIOD_S, now: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
         if not timeout_s > 0:
             raise ValueError(f"watchdog timeout must be > 0 s, got {timeout_s}")
         self.timeout_s = timeout_s
         self._on_expire = on_expire
         self._period_s = period_s
+        self._now = now
         self._lock = threading.Lock()
         self._armed = False
-        self._last_feed = time.monotonic()
+        self._last_feed = now()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="vehicle-watchdog", daemon=True)
         self.expired = False
@@ -46,11 +53,11 @@ class StallWatchdog:
 
     def feed(self) -> None:
         with self._lock:
-            self._last_feed = time.monotonic()
+            self._last_feed = self._now()
 
     def arm(self) -> None:
         with self._lock:
-            self._armed, self._last_feed = True, time.monotonic()
+            self._armed, self._last_feed = True, self._now()
 
     def disarm(self) -> None:
         with self._lock:
@@ -63,14 +70,19 @@ class StallWatchdog:
 
     def _run(self) -> None:
         while not self._stop.wait(self._period_s):
-            with self._lock:
-                starved = time.monotonic() - self._last_feed
-                fire = self._armed and starved > self.timeout_s
-                if fire:
-                    self._armed = False
+            self.check()
+
+    def check(self) -> bool:
+        """One turn: fire (and disarm) if armed and starved beyond the timeout. True if it fired."""
+        with self._lock:
+            starved = self._now() - self._last_feed
+            fire = self._armed and starved > self.timeout_s
             if fire:
-                self.expired = True
-                try:
-                    self._on_expire(starved)
-                except Exception:  # the watchdog must survive whatever the vehicle answers
-                    log.exception("watchdog action failed")
+                self._armed = False
+        if fire:
+            self.expired = True
+            try:
+                self._on_expire(starved)
+            except Exception:  # the watchdog must survive whatever the vehicle answers
+                log.exception("watchdog action failed")
+        return fire

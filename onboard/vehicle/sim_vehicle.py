@@ -16,11 +16,11 @@ from dataclasses import dataclass, replace
 from pymavlink.dialects.v20 import common as mav
 
 from onboard.clock import Clock
+from onboard.periods import SIM_VEHICLE_POLL_S as POLL_S
 from onboard.vehicle import px4_modes
 from onboard.vehicle.base import GeoPoint, Telemetry, Vehicle, VehicleError, VehicleLinkLost
 from onboard.vehicle.sitl_lite.model import ACCEPTED, VehicleModel
 
-POLL_S = 0.25  # clock seconds between checks while waiting for takeoff
 HOME_AMSL_M = 0.0
 
 

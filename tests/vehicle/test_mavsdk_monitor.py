@@ -9,24 +9,12 @@ from onboard.clock import RealClock
 from onboard.vehicle.base import GeoPoint, VehicleLinkLost, VehicleModeTakeover
 from onboard.vehicle.mavsdk_monitor import FaultMonitor, VehicleWatchdogExpired
 from onboard.vehicle.mavsdk_telemetry import TelemetryStreams
-
-
-class FakeWall:
-    """MAVLink's time base, advanced by the test (no sleeps, no timing flakes)."""
-
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, seconds: float) -> None:
-        self.t += seconds
+from tests.fakes.clock import FakeClock  # MAVLink's time base, advanced by the test (no sleeps)
 
 
 def flying(settle_s: float = 0.0, grace_s: float = 3.5):
     faults = []
-    streams = TelemetryStreams(RealClock(), on_change=lambda kind: None, wall=FakeWall())
+    streams = TelemetryStreams(RealClock(), on_change=lambda kind: None, wall=FakeClock())
     mon = FaultMonitor(streams, link_timeout_s=3.0, mode_grace_s=grace_s, link_settle_s=settle_s,
                        on_fault=faults.append)  # fmt: skip
     streams.on_change = mon.on_change
