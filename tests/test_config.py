@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 import typing
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from onboard.cli import main
 from onboard.config import (
@@ -278,3 +280,26 @@ def test_section_num_returns_a_float_or_none_as_asked():
     assert s.num("b", 1.5) == 1.5 and s.num("b") is None
     with pytest.raises(ConfigError, match=r"^d.yaml: b: is required$"):
         s.num("b", required=True)
+
+
+def test_the_documented_defaults_are_the_dataclass_defaults():
+    """docs/mission.md's default column (where it is a literal) states what the parser gives."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "mission.md").read_text()
+    keys = doc.split("## Keys", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `([a-z_]+(?:\.[a-z_]+)*)` \| `([^`|]+)` \|", keys, re.MULTILINE)
+    cfg = parse_mission(MINIMAL, "m.yaml", Path("."))
+    checked = 0
+    for key, default in rows:
+        if key == "output_dir":  # runs/NAME: from the mission's name
+            continue
+        parts = key.split(".")
+        if parts[:2] == ["scenario", "synthavs"]:
+            parts = ["scenario", *parts[2:]]
+        value = cfg
+        for part in parts:
+            value = getattr(value, part)
+        assert value == yaml.safe_load(default), (
+            f"docs/mission.md: {key}: documented {default}, parsed {value!r}"
+        )
+        checked += 1
+    assert checked >= 40
