@@ -342,6 +342,7 @@ class MissionRunner:
             start_cell=self.p.start_cell, trajectory=tuple(self.state.trajectory[: len(self.counts)]),
             counts=tuple(self.counts), detections=tuple(self.detections), map_versions=tuple(self.map_versions),
             tta=tta, flight_time_s=self.flight.flight_time_s, distance_m=self.flight.distance_m,
+            min_battery_pct=self.flight.min_battery_pct,
             fusion=dict(vars(self.fusion.stats)), source_garbage=self.p.source.stats.garbage,
             wall_s=self.wall_s, loop_lag_max_ms=self._lag_max_ms(),
         )  # fmt: skip
@@ -380,6 +381,11 @@ class MissionRunner:
         for d in self.detections:
             self.fusion.remember(Detection(d.lat, d.lon, d.confidence, d.stamp, d.track_id))
         self.flight.flight_time_s, self.flight.distance_m = ck.flight_time_s, ck.distance_m
+        self.flight.min_battery_pct = ck.min_battery_pct
+        for name, count in ck.fusion.items():  # every statistic continues over the sessions
+            if hasattr(self.fusion.stats, name):
+                setattr(self.fusion.stats, name, int(count))
+        self.p.source.stats.garbage = ck.source_garbage
         self.flight.track = read_track(self.run_dir.track)
         self.session = ck.session + 1
         self.wall_prev_s = self.wall_s = ck.wall_s

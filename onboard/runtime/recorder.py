@@ -74,6 +74,22 @@ class EventLog:
         self._fh.close()
 
 
+def read_events(path: Path) -> list[dict[str, Any]]:
+    """The records of an event log; a line torn by a kill (the process died mid-write) is skipped."""
+    out: list[dict[str, Any]] = []
+    p = Path(path)
+    if not p.exists():
+        return out
+    for line in p.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
+
+
 def write_json_atomic(path: Path, data: Any, fsync: bool = True) -> None:
     """Replace `path` with `data` atomically (temp file + os.replace): readers and a killed process
     only ever see the old or the new complete file. `fsync=False` leaves flushing to disk to the

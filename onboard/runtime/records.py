@@ -108,7 +108,8 @@ class Checkpoint:
     tta: JsonDict | None  # the scheduler's stats (TTAStats.report, latencies, last_submit_step)
     flight_time_s: float
     distance_m: float
-    fusion: JsonDict
+    min_battery_pct: float | None
+    fusion: JsonDict  # FusionStats' counts
     source_garbage: int
     wall_s: float
     loop_lag_max_ms: float
@@ -126,7 +127,11 @@ class Checkpoint:
             "detections": [d.to_json() for d in self.detections],
             "map_versions": list(self.map_versions),
             "tta": self.tta,
-            "flight": {"flight_time_s": self.flight_time_s, "distance_m": self.distance_m},
+            "flight": {
+                "flight_time_s": self.flight_time_s,
+                "distance_m": self.distance_m,
+                "min_battery_pct": self.min_battery_pct,
+            },
             "fusion": self.fusion,
             "source_garbage": self.source_garbage,
             "wall_s": self.wall_s,
@@ -150,6 +155,7 @@ class Checkpoint:
             tta=dict(ck["tta"]) if ck.get("tta") else None,
             flight_time_s=float(ck["flight"]["flight_time_s"]),
             distance_m=float(ck["flight"]["distance_m"]),
+            min_battery_pct=ck["flight"].get("min_battery_pct"),
             fusion=dict(ck.get("fusion") or {}),
             source_garbage=int(ck.get("source_garbage") or 0),
             wall_s=float(ck["wall_s"]),
