@@ -50,7 +50,10 @@ def test_mission_flies_budget_applies_tta_and_writes_outputs(tmp_path):
     kinds = [e["event"] for e in ev]
     assert kinds.count("step") == 41 and kinds.count("tta_applied") == summary["tta_updates_applied"]
     applied = [e for e in ev if e["event"] == "tta_applied"]
-    assert all(e["applied_step"] > e["submitted_step"] for e in applied)  # the loop never waited
+    assert [e["applied_step"] for e in applied] == runner.map_versions[1:]  # each logged map is the one flown
+    assert sorted(p.name for p in (runner.out / "maps").iterdir()) == [
+        f"map_{v:04d}.npy" for v in runner.map_versions
+    ]
     np.testing.assert_allclose(runner.current_map, blob_map(centre=(15.0, 15.0)))
     assert summary["found_pct"] == pytest.approx(100.0 * summary["targets_detected"] / 5)
     assert summary["distance_m"] > 40 * 100 and summary["flight_time_s"] > 0
