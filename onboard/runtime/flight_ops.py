@@ -148,6 +148,34 @@ class FlightOps:
                 "px4_fence_missing", level="WARNING", detail=f"{exc}; flying with the runtime's fence only"
             )
 
+    # pre-flight -----------------------------------------------------------------------------
+    def preflight(self, tel: Telemetry, cell: tuple[int, int], connectivity: int, left: int) -> int | None:
+        """Before arming: near enough to the area, and `left` moves from `cell` fit the battery.
+        Returns the moves that fit where flight.energy_check caps the budget (None: no cap)."""
+        f, grid = self.cfg.flight, self.grid
+        pos = (tel.position.lat, tel.position.lon) if tel.position is not None else None
+        home = (tel.home.lat, tel.home.lon) if tel.home is not None else pos
+        why = preflight.area_problem(grid, f.max_transit_m, pos, home)
+        if why is not None:
+            raise MissionAbort(Reason.PREFLIGHT_REFUSED, why)
+        if f.energy_check == "off" or pos is None or home is None:
+            return None
+        est = preflight.estimate_flight(self.cfg, grid, cell, connectivity, pos, home, left)
+        usable = preflight.usable_flight_s(self.cfg, tel.battery_pct)
+        self.log("energy_estimate", budget=left, flight_s=round(est.total_s, 1), usable_s=round(usable, 1),
+                 battery_pct=tel.battery_pct, endurance_min=f.endurance_min)  # fmt: skip
+        if est.total_s <= usable:
+            return None
+        fits = preflight.max_budget(self.cfg, grid, cell, connectivity, pos, home, tel.battery_pct)
+        need = (f"budget {left} needs ~{est.total_s / 60:.1f} min of flight, the battery gives "
+                f"{usable / 60:.1f} min above the {self.cfg.safety.battery_reserve_pct:g} % reserve "
+                f"(flight.endurance_min {f.endurance_min:g})")  # fmt: skip
+        if f.energy_check == "cap" and fits > 0:
+            self.log("budget_capped", budget=fits, detail=need)
+            return fits
+        raise MissionAbort(Reason.PREFLIGHT_REFUSED, f"{need}: at most {fits} moves fit; use --budget {fits} "
+                                                     "or flight.energy_check: cap")  # fmt: skip
+
     # reactions ------------------------------------------------------------------------------
     async def react(self, reason: Reason, detail: str) -> None:
         """What `REACTIONS` says for `reason`: home, hold then home, yield to a pilot / PX4, or disarm."""

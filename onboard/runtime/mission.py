@@ -40,7 +40,6 @@ from onboard.perception.detections import Detection, DetectionSource
 from onboard.perception.fusion import Fusion
 from onboard.periods import COMMAND_PROMISE_S
 from onboard.planners.base import Planner
-from onboard.runtime import preflight
 from onboard.runtime.flight_ops import FlightOps, MissionAbort
 from onboard.runtime.lag import LoopLagMonitor
 from onboard.runtime.liveness import Liveness
@@ -67,7 +66,7 @@ from onboard.runtime.sinks import (
     read_track,
 )
 from onboard.runtime.tta_scheduler import MapUpdate, TTAScheduler
-from onboard.vehicle.base import Telemetry, VehicleError
+from onboard.vehicle.base import VehicleError
 
 __all__ = ["MissionAbort", "MissionParts", "MissionRunner", "read_track"]
 
@@ -210,8 +209,10 @@ class MissionRunner:
             tel = v.telemetry()
             if tel.home is not None:  # the fence holds home and the corridor to the area (PX4 needs it)
                 self.fence.include(tel.home.lat, tel.home.lon)
-            if not tel.in_air:
-                self._preflight(tel)
+            if not tel.in_air:  # refused here: nothing armed (exit 2)
+                left = self.state.budget - self.state.steps_taken
+                fits = ops.preflight(tel, self.state.position, self.p.planner.connectivity, left)
+                self.budget_cap = None if fits is None else self.state.steps_taken + fits
                 self.live.promise_wall(COMMAND_PROMISE_S)
                 await v.upload_geofence(self.fence.polygon())
                 await v.arm()
@@ -237,37 +238,6 @@ class MissionRunner:
         self.end_reason = Reason.BUDGET_END
         self.log("budget_end", steps=self.state.steps_taken)
         await ops.return_and_land()
-
-    def _preflight(self, tel: Telemetry) -> None:
-        """Before arming: near enough to the area, and the budget fits the battery."""
-        f = self.cfg.flight
-        pos = (tel.position.lat, tel.position.lon) if tel.position is not None else None
-        home = (tel.home.lat, tel.home.lon) if tel.home is not None else pos
-        why = preflight.area_problem(self.grid, f.max_transit_m, pos, home)
-        if why is not None:
-            raise MissionAbort(Reason.PREFLIGHT_REFUSED, why)
-        if f.energy_check == "off" or pos is None or home is None:
-            return
-        conn = self.p.planner.connectivity
-        left = self.state.budget - self.state.steps_taken
-        est = preflight.estimate_flight(self.cfg, self.grid, self.state.position, conn, pos, home, left)
-        usable = preflight.usable_flight_s(self.cfg, tel.battery_pct)
-        self.log("energy_estimate", budget=left, flight_s=round(est.total_s, 1), usable_s=round(usable, 1),
-                 battery_pct=tel.battery_pct, endurance_min=f.endurance_min)  # fmt: skip
-        if est.total_s <= usable:
-            return
-        fits = preflight.max_budget(
-            self.cfg, self.grid, self.state.position, conn, pos, home, tel.battery_pct
-        )
-        need = (f"budget {left} needs ~{est.total_s / 60:.1f} min of flight, the battery gives "
-                f"{usable / 60:.1f} min above the {self.cfg.safety.battery_reserve_pct:g} % reserve "
-                f"(flight.endurance_min {f.endurance_min:g})")  # fmt: skip
-        if f.energy_check == "cap" and fits > 0:
-            self.budget_cap = self.state.steps_taken + fits
-            self.log("budget_capped", budget=fits, detail=need)
-            return
-        raise MissionAbort(Reason.PREFLIGHT_REFUSED, f"{need}: at most {fits} moves fit; use --budget {fits} "
-                                                     "or flight.energy_check: cap")  # fmt: skip
 
     # steps -------------------------------------------------------------------------------
     async def _plan(self) -> tuple[int, int]:
