@@ -336,4 +336,16 @@ def register(subparsers) -> None:
     )
     qe.set_defaults(func=run_query_embed)
 
+    from export.train_policy import TRAIN_HELP, add_arguments
+    from export.train_policy import run as run_train_policy
+
+    tp = sub.add_parser(
+        "train-policy",
+        help="train the RL attention policy by imitation of the look-ahead planner (DAgger) and export it to ONNX",
+        description=TRAIN_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_arguments(tp)
+    tp.set_defaults(func=run_train_policy)
+
     parser.set_defaults(func=lambda _args: parser.print_help() or 2)

@@ -1,0 +1,451 @@
+"""`searchtta export train-policy`: train the attention policy by imitation of the look-ahead
+planner (DAgger), on SynthAVS predicted maps; export it to ONNX with a parity check.
+
+Data: SynthAVS episodes of `--split` (default ``in``) with world seed `--world-seed` (default
+100; the benches report on other seeds), each episode's planner map from the shipped compact
+encoder bundle (as the synth bench makes it, no TTA), the start cell and targets of the episode.
+Round 0 rolls the expert (onboard.planners.lookahead, its defaults) out for the full budget and
+records every state with the expert's move; each later DAgger round rolls out a mixture (the
+expert's move with probability `--beta`, else the learner's greedy move) and labels every state it
+visits with the expert's move. Training: cross-entropy of the policy's slot log-probabilities
+against the expert's slot, Adam, warm-up then cosine learning rate, minibatches drawn by a
+generator seeded with (seed, step) - a resumed run draws the same batches.
+
+Checkpoints (`OUT/checkpoint/`, safetensors + JSON, never pickles): the weights, the Adam state,
+the step and the log; `--resume` continues from them (collected data is kept in OUT/data_*.npz).
+At the end: OUT/policy.safetensors, OUT/policy.onnx (+ parity.json), OUT/training_log.json and
+OUT/rl_training_curve.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from onboard.core.episode import MOVES_8, EpisodeState
+from onboard.core.grid import GRID_N, nearest_cell
+from onboard.errors import UserError
+from onboard.planners.lookahead import LookaheadPlanner
+from onboard.planners.rl import INPUT_NAMES, observation
+
+if TYPE_CHECKING:  # torch is imported where it is used: `searchtta --help` stays fast
+    import torch
+
+    from onboard.planners.attention_policy import PolicyNet
+
+CKPT_DIR = "checkpoint"
+
+
+@dataclass
+class TrainConfig:
+    out: str
+    split: str = "in"
+    world_seed: int = 100
+    episodes: int = 160  # round-0 expert episodes (indices 0..episodes-1)
+    val_episodes: int = 8  # held-out expert episodes (the indices after the training ones)
+    dagger_rounds: int = 1
+    dagger_episodes: int = 16
+    beta: float = 0.5
+    budget: int = 256
+    steps: int = 500
+    batch: int = 16
+    lr: float = 3e-4
+    warmup: int = 20
+    eval_every: int = 50
+    val_states: int = 128
+    checkpoint_every: int = 25
+    seed: int = 0
+    threads: int = 1
+
+
+# ------------------------------------------------------------------------------------------ data
+def _encoder() -> Any:
+    from importlib import resources
+
+    from onboard.vision.bundle import load_bundle
+    from onboard.vision.encoder import SatelliteEncoder
+
+    bundle = load_bundle(
+        Path(str(resources.files("onboard.assets") / "compact"))
+    )  # the synth bench's default
+    return SatelliteEncoder(bundle, precision="fp32", intra_op_threads=1, inter_op_threads=1)
+
+
+def episode_inputs(encoder: Any, split: str, index: int, world_seed: int) -> tuple[np.ndarray, Any, Any]:
+    """(planner map, targets, start cell) of one SynthAVS episode, as the synth bench makes them."""
+    from onboard.sim.synthavs import generate_episode
+
+    ep = generate_episode(split, index, seed=world_seed)
+    encoder.encode(ep.tile)
+    return (
+        np.asarray(encoder.score_map(ep.query).planner, dtype=np.float32),
+        ep.targets,
+        nearest_cell(*ep.start),
+    )
+
+
+def _greedy_slots(net: PolicyNet, obs: list[dict[str, np.ndarray]]) -> np.ndarray:
+    import torch
+
+    batch = {k: torch.from_numpy(np.concatenate([o[k] for o in obs])) for k in INPUT_NAMES}
+    with torch.no_grad():
+        return net(*(batch[k] for k in INPUT_NAMES)).argmax(-1).numpy()
+
+
+def rollouts(
+    maps: list[np.ndarray],
+    targets: list[Any],
+    starts: list[Any],
+    budget: int,
+    learner: PolicyNet | None = None,
+    beta: float = 1.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Roll episodes out in lockstep; returns trajectories (E, budget + 1, 2) and the expert's slot
+    at every state (E, budget). With a learner, each move is the expert's with probability beta,
+    else the learner's (its forward pass batched over the episodes)."""
+    rng = np.random.default_rng(seed)
+    states, experts = [], []
+    for m, tg, st in zip(maps, targets, starts, strict=True):
+        s = EpisodeState(targets=tg, start=st, budget=budget, connectivity=8)
+        p = LookaheadPlanner()
+        p.reset(s, m)
+        states.append(s)
+        experts.append(p)
+    labels = np.zeros((len(maps), budget), dtype=np.int8)
+    for t in range(budget):
+        expert = np.array([p.best_first_move(s) for p, s in zip(experts, states, strict=True)])
+        labels[:, t] = expert
+        moves = expert.copy()
+        if learner is not None:
+            obs = [
+                observation(m, s.visit_counts() > 0, s.position) for m, s in zip(maps, states, strict=True)
+            ]
+            ours = _greedy_slots(learner, obs)
+            pick = rng.random(len(maps)) >= beta
+            moves[pick] = ours[pick]
+        for s, k in zip(states, moves, strict=True):
+            dr, dc = MOVES_8[int(k)]  # slot order = MOVES_8 order (UL, U, UR, L, R, DL, D, DR)
+            s.step((s.position[0] + dr, s.position[1] + dc))
+    trajs = np.array([s.trajectory for s in states], dtype=np.int8)
+    return trajs, labels
+
+
+def batch_observations(
+    maps: np.ndarray, trajs: np.ndarray, ep: np.ndarray, t: np.ndarray
+) -> dict[str, torch.Tensor]:
+    """Observations of (episode ep[i], step t[i]): visited = trajectory[: t + 1]."""
+    import torch
+
+    obs = []
+    for e, s in zip(ep, t, strict=True):
+        visited = np.zeros((GRID_N, GRID_N), dtype=bool)
+        path = trajs[e, : s + 1].astype(np.int64)
+        visited[path[:, 0], path[:, 1]] = True
+        obs.append(observation(maps[e], visited, (int(path[-1, 0]), int(path[-1, 1]))))
+    return {k: torch.from_numpy(np.concatenate([o[k] for o in obs])) for k in INPUT_NAMES}
+
+
+# ----------------------------------------------------------------------------- checkpoints, log
+def save_checkpoint(root: Path, net: PolicyNet, opt: torch.optim.Optimizer, step: int, log: dict) -> None:
+    import torch
+    from safetensors.torch import save_file
+
+    from onboard.planners.attention_policy import save_safetensors
+
+    d = root / CKPT_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    save_safetensors(net, d / "weights.tmp")
+    names = {id(p): n for n, p in net.named_parameters()}
+    state = {}
+    for group in opt.param_groups:
+        for p in group["params"]:
+            for k, v in opt.state.get(p, {}).items():
+                state[f"{names[id(p)]}::{k}"] = torch.as_tensor(v).detach().clone().contiguous()
+    save_file(state, str(d / "optim.tmp"))
+    (d / "state.tmp").write_text(json.dumps({"step": step, "log": log}))
+    for name in ("weights", "optim", "state"):  # replace all three only once all are written
+        ext = "json" if name == "state" else "safetensors"
+        (d / f"{name}.tmp").replace(d / f"{name}.{ext}")
+
+
+def load_checkpoint(root: Path, net: PolicyNet, opt: torch.optim.Optimizer) -> tuple[int, dict]:
+    from safetensors.torch import load_file
+
+    from onboard.planners.attention_policy import load_safetensors
+
+    d = root / CKPT_DIR
+    net.load_state_dict(load_safetensors(d / "weights.safetensors").state_dict(), strict=True)
+    saved = load_file(str(d / "optim.safetensors"))
+    params = dict(net.named_parameters())
+    for key, value in saved.items():
+        name, field = key.split("::")
+        opt.state[params[name]][field] = value
+    meta = json.loads((d / "state.json").read_text())
+    return int(meta["step"]), meta["log"]
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    frac = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
+
+
+def plot_curve(log: dict, path: Path) -> None:
+    """Training loss (smoothed) and train / held-out expert-agreement as a PNG (OpenCV)."""
+    import cv2
+
+    w, h, pad = 720, 360, 50
+    img = np.full((h, w, 3), 255, np.uint8)
+    steps = np.array(log["step"], float)
+    if len(steps) < 2:
+        return
+    x_of = lambda s: int(pad + (w - 2 * pad) * s / max(1.0, steps.max()))  # noqa: E731
+    cv2.rectangle(img, (pad, pad // 2), (w - pad, h - pad), (0, 0, 0), 1)
+    loss = np.array(log["loss"], float)
+    k = max(1, len(loss) // 30)
+    smooth = np.convolve(loss, np.ones(k) / k, mode="valid")
+    lmax = float(max(smooth.max(), 1e-6))
+
+    def poly(xs: np.ndarray, ys: np.ndarray, top: float, colour: tuple[int, int, int]) -> None:
+        pts = [(x_of(x), int((h - pad) - (h - 1.5 * pad) * y / top)) for x, y in zip(xs, ys, strict=True)]
+        cv2.polylines(img, [np.array(pts, np.int32)], False, colour, 2, cv2.LINE_AA)
+
+    poly(steps[k - 1 :], smooth, lmax, (200, 80, 30))
+    if log["val_step"]:
+        poly(np.array(log["val_step"], float), np.array(log["val_acc"]), 1.0, (30, 140, 30))
+        poly(np.array(log["val_step"], float), np.array(log["train_acc"]), 1.0, (160, 160, 160))
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    cv2.putText(img, f"loss (smoothed, max {lmax:.2f})", (pad, 18), font, 0.45, (200, 80, 30), 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        "held-out agreement with expert (0-1)",
+        (pad + 250, 18),
+        font,
+        0.45,
+        (30, 140, 30),
+        1,
+        cv2.LINE_AA,
+    )
+    cv2.putText(
+        img, f"step (0-{int(steps.max())})", (w // 2 - 40, h - 15), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA
+    )
+    for r in log.get("rounds", []):
+        cv2.line(img, (x_of(r), pad // 2), (x_of(r), h - pad), (120, 120, 220), 1)
+    cv2.imwrite(str(path), img)
+
+
+# ------------------------------------------------------------------------------------------ main
+def _collect(cfg: TrainConfig, root: Path, rnd: int, net: PolicyNet | None, encoder: Any, say: Any) -> Path:
+    path = root / f"data_{rnd}.npz"
+    if path.exists():
+        return path
+    if rnd == 0:
+        first, count = 0, cfg.episodes + cfg.val_episodes
+    else:
+        first = cfg.episodes + cfg.val_episodes + (rnd - 1) * cfg.dagger_episodes
+        count = cfg.dagger_episodes
+    say(
+        f"round {rnd}: episodes {first}..{first + count - 1} ({'expert' if rnd == 0 else f'beta {cfg.beta}'})"
+    )
+    inputs = [episode_inputs(encoder, cfg.split, i, cfg.world_seed) for i in range(first, first + count)]
+    maps = [m for m, _, _ in inputs]
+    t0 = time.time()
+    learner = None if rnd == 0 else net
+    trajs, labels = rollouts(maps, [t for _, t, _ in inputs], [s for _, _, s in inputs], cfg.budget,
+                             learner=learner, beta=cfg.beta, seed=cfg.seed + rnd)  # fmt: skip
+    say(f"round {rnd}: {count} episodes rolled out in {time.time() - t0:.0f} s")
+    np.savez_compressed(path, maps=np.stack(maps), trajs=trajs, labels=labels, first=first)
+    return path
+
+
+def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
+    import torch
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from onboard.planners.attention_policy import PolicyNet, save_safetensors
+
+    torch.set_num_threads(cfg.threads)
+    root = Path(cfg.out)
+    root.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    net = PolicyNet()
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    step, log = 0, {"step": [], "loss": [], "val_step": [], "val_acc": [], "train_acc": [], "rounds": [],
+                    "wall_s": 0.0, "config": asdict(cfg)}  # fmt: skip
+    if resume and (root / CKPT_DIR / "state.json").exists():
+        step, log = load_checkpoint(root, net, opt)
+        say(f"resumed at step {step}")
+    (root / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
+    encoder = _encoder()
+    round_len = cfg.steps // (cfg.dagger_rounds + 1)
+    t_start = time.time() - float(log["wall_s"])
+
+    def data(rounds: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        parts = [np.load(root / f"data_{r}.npz") for r in range(rounds)]
+        maps = np.concatenate([p["maps"] for p in parts])
+        trajs = np.concatenate([p["trajs"] for p in parts])
+        labels = np.concatenate([p["labels"] for p in parts])
+        train_ep = np.array(
+            [i for i in range(len(maps)) if not (cfg.episodes <= i < cfg.episodes + cfg.val_episodes)]
+        )
+        return maps, trajs, labels, train_ep
+
+    _collect(cfg, root, 0, None, encoder, say)
+    rounds_ready = 1 + min(cfg.dagger_rounds, step // round_len) if round_len else 1
+    for r in range(1, rounds_ready):
+        _collect(cfg, root, r, net, encoder, say)  # resumed: already on disk
+    maps, trajs, labels, train_ep = data(rounds_ready)
+    vrng = np.random.default_rng(cfg.seed + 999)
+    val_ep = vrng.integers(cfg.episodes, cfg.episodes + cfg.val_episodes, cfg.val_states)
+    val_t = vrng.integers(0, cfg.budget, cfg.val_states)
+
+    def accuracy(ep: np.ndarray, t: np.ndarray) -> float:
+        net.eval()
+        hits = 0
+        for i in range(0, len(ep), 32):
+            obs = batch_observations(maps, trajs, ep[i : i + 32], t[i : i + 32])
+            with torch.no_grad():
+                pred = net(*(obs[k] for k in INPUT_NAMES)).argmax(-1).numpy()
+            hits += int((pred == labels[ep[i : i + 32], t[i : i + 32]]).sum())
+        net.train()
+        return hits / len(ep)
+
+    columns = (TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[info]}"),
+               TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns) as bar:
+        task = bar.add_task("train", total=cfg.steps, completed=step, info="")
+        net.train()
+        while step < cfg.steps:
+            if round_len and step > 0 and step % round_len == 0 and step // round_len < cfg.dagger_rounds + 1:
+                rnd = step // round_len
+                if rnd >= rounds_ready:
+                    _collect(cfg, root, rnd, net, encoder, bar.console.print)
+                    rounds_ready = rnd + 1
+                    maps, trajs, labels, train_ep = data(rounds_ready)
+                    log["rounds"].append(step)
+            rng = np.random.default_rng([cfg.seed, step])
+            ep = train_ep[rng.integers(0, len(train_ep), cfg.batch)]
+            t = rng.integers(0, cfg.budget, cfg.batch)
+            obs = batch_observations(maps, trajs, ep, t)
+            target = torch.from_numpy(labels[ep, t].astype(np.int64))
+            for g in opt.param_groups:
+                g["lr"] = lr_at(step, cfg)
+            logp = net(*(obs[k] for k in INPUT_NAMES))
+            loss = torch.nn.functional.nll_loss(logp, target)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            step += 1
+            log["step"].append(step)
+            log["loss"].append(loss.item())
+            if step % cfg.eval_every == 0 or step == cfg.steps:
+                tr = rng.integers(0, len(train_ep), 64)
+                log["val_step"].append(step)
+                log["val_acc"].append(accuracy(val_ep, val_t))
+                log["train_acc"].append(accuracy(train_ep[tr], rng.integers(0, cfg.budget, 64)))
+            info = f"loss {np.mean(log['loss'][-20:]):.3f}"
+            if log["val_acc"]:
+                info += f" held-out agreement {log['val_acc'][-1]:.2f}"
+            bar.update(task, completed=step, info=info)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                log["wall_s"] = time.time() - t_start
+                save_checkpoint(root, net, opt, step, log)
+    log["wall_s"] = time.time() - t_start
+    log["states"] = int(len(train_ep) * cfg.budget)
+    save_checkpoint(root, net, opt, step, log)
+    save_safetensors(net, root / "policy.safetensors", metadata={"source": "searchtta export train-policy"})
+    (root / "training_log.json").write_text(json.dumps(log))
+    plot_curve(log, root / "rl_training_curve.png")
+    return log
+
+
+def export_trained(root: Path, say: Any = print, parity_count: int = 1000) -> dict:
+    from export.policy_onnx import export_policy, policy_parity
+    from onboard.planners.attention_policy import load_safetensors
+
+    net = load_safetensors(root / "policy.safetensors")
+    export_policy(net, root / "policy.onnx")
+    result = policy_parity(net, root / "policy.onnx", count=parity_count)
+    (root / "parity.json").write_text(json.dumps(result, indent=1))
+    say(f"ONNX parity: {result}")
+    if result["argmax_agree"] != result["observations"] or result["max_abs_logp_diff"] > 1e-4:
+        raise UserError(f"ONNX parity failed: {result}")
+    return result
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    d = TrainConfig(out="")
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory (data, checkpoints, outputs)")
+    p.add_argument(
+        "--split", default=d.split, choices=("train", "in", "out"), help=f"SynthAVS split ({d.split})"
+    )
+    p.add_argument(
+        "--world-seed", type=int, default=d.world_seed, help=f"SynthAVS world seed ({d.world_seed})"
+    )
+    p.add_argument(
+        "--episodes", type=int, default=d.episodes, help=f"expert episodes, round 0 ({d.episodes})"
+    )
+    p.add_argument(
+        "--val-episodes", type=int, default=d.val_episodes, help=f"held-out episodes ({d.val_episodes})"
+    )
+    p.add_argument(
+        "--dagger-rounds", type=int, default=d.dagger_rounds, help=f"DAgger rounds ({d.dagger_rounds})"
+    )
+    p.add_argument(
+        "--dagger-episodes",
+        type=int,
+        default=d.dagger_episodes,
+        help=f"episodes per round ({d.dagger_episodes})",
+    )
+    p.add_argument(
+        "--beta", type=float, default=d.beta, help=f"expert share of the moves in DAgger rounds ({d.beta})"
+    )
+    p.add_argument("--budget", type=int, default=d.budget, help=f"moves per episode ({d.budget})")
+    p.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps ({d.steps})")
+    p.add_argument("--batch", type=int, default=d.batch, help=f"states per step ({d.batch})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate ({d.lr})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"init and batch seed ({d.seed})")
+    p.add_argument("--threads", type=int, default=d.threads, help=f"torch threads ({d.threads})")
+    p.add_argument(
+        "--eval-every", type=int, default=d.eval_every, help=f"held-out check period ({d.eval_every})"
+    )
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
+    p.add_argument("--no-export", action="store_true", help="skip the ONNX export and parity check")
+
+
+def run(args: argparse.Namespace) -> int:
+    fields = set(TrainConfig.__dataclass_fields__)
+    cfg = TrainConfig(**{k: v for k, v in vars(args).items() if k in fields})
+    if cfg.steps < 1 or cfg.batch < 1 or cfg.episodes < 1 or cfg.val_episodes < 1 or cfg.budget < 1:
+        raise UserError("--steps, --batch, --episodes, --val-episodes and --budget must be >= 1")
+    if not 0 <= cfg.beta <= 1:
+        raise UserError("--beta must lie in [0, 1]")
+    log = train(cfg, resume=args.resume)
+    print(json.dumps({"steps": log["step"][-1] if log["step"] else 0, "wall_s": round(log["wall_s"], 1),
+                      "held_out_agreement": log["val_acc"][-1] if log["val_acc"] else None}))  # fmt: skip
+    if not args.no_export:
+        export_trained(Path(cfg.out))
+    return 0
+
+
+TRAIN_HELP = __doc__
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=TRAIN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
