@@ -187,11 +187,7 @@ def _regen_time(engine, repeats: int) -> float:
     """Median time of the new map alone (the regeneration part of an update), adapted weights as left."""
     from onboard.vision.profiling import time_median
 
-    def regen():
-        with torch.inference_mode():
-            engine.scores(map_precision=True)
-
-    return time_median(regen, repeats, warmup=1).median_s
+    return time_median(engine.map_scores, repeats, warmup=1).median_s
 
 
 def _precision_check(encoder, query, engine, samples, step: int, args) -> dict:

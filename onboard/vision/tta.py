@@ -26,7 +26,6 @@ map regeneration afterwards runs every token without gradients.
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -54,10 +53,10 @@ SCOPES = ("head", "last-k", "mlp", "full")
 REFERENCE_LR_SCALE = 1.0
 COMPACT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "full": 100.0}
 LR_SCALE_KEY = "tta_lr_scale"
-# Matmul precision of the adapted part's forward (loss pass and new map). fp32: exact. bf16: CPU
-# autocast (parameters, gradients, Adam and the final query dot product stay fp32); on a CPU with
-# AMX-BF16 the ViT-L MLP matmuls run ~7x faster; the new map differs from fp32's by ~1e-2 at most
-# (`searchtta profile` measures it: tta_bf16_map_vs_fp32).
+# Precision of the mlp scope's map regeneration (the loss pass, gradients and step are always fp32;
+# other scopes always fp32). bf16: only the adapted weights' change is multiplied in bf16, around
+# fp32 activations cached at the base weights (TTAEngine._map_bf16); on a CPU with AMX-BF16 those
+# matmuls run ~7x faster than fp32. `searchtta profile` reports the map difference to fp32.
 PRECISIONS = ("fp32", "bf16")
 
 
@@ -92,7 +91,7 @@ class TTAEngine:
         if precision not in PRECISIONS:
             raise UserError(f"unknown TTA precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
         self.scope = scope
-        self.precision = precision
+        self.precision = precision if scope == "mlp" else "fp32"  # bf16: the mlp scope's new map only
         self.grid = int(encoder.grid)
         self.logit_scale = float(encoder.logit_scale)
         self.lr_scale = bundle_lr_scale(encoder, scope) if lr_scale is None else float(lr_scale)
@@ -150,17 +149,30 @@ class TTAEngine:
         self.model = head
 
     def _build_mlp(self, head, tokens: torch.Tensor, layers: list) -> None:
-        """Scope `mlp`: cache the last block's pre-MLP residual stream, adapt LN2 + MLP + projection."""
+        """Scope `mlp`: cache the last block's pre-MLP residual stream, adapt LN2 + MLP + projection.
+
+        Also cached, at the base weights: LN2's normalised rows and the MLP's activations, so a
+        bf16 map regeneration computes only the adapted weights' change in bf16 (`_map_bf16`)."""
         for p in head.parameters():
             p.requires_grad_(False)
         last = layers[-1]
+        ln2, mlp, proj = last.layer_norm2, last.mlp, head.visual_projection
         with torch.inference_mode():
             x = tokens
             for layer in layers[:-1]:
                 x = layer(x)
             h = x + last.self_attn(last.layer_norm1(x))  # frozen attention, every token as keys/values
-        pre_mlp = h[0, 1:].clone()  # (576, hidden) patches (CLS dropped); clone(): a normal tensor
-        ln2, mlp, proj = last.layer_norm2, last.mlp, head.visual_projection
+            rows = h[0, 1:]  # (576, hidden) patches, CLS dropped
+            normed = F.layer_norm(rows, ln2.normalized_shape, None, None, ln2.eps)
+            a0 = ln2(rows)
+            z0 = mlp.fc1(a0)
+            u0 = mlp.act(z0)
+            y0 = mlp.fc2(u0)
+        # clone() outside inference mode: normal tensors, usable by autograd in the loss pass
+        pre_mlp = rows.clone()
+        self._cache = {"normed": normed.clone(), "a0": a0.clone(), "z0": z0.clone(), "u0": u0.clone(),
+                       "y0": y0.clone()}  # fmt: skip
+        self._mlp_modules = (ln2, mlp, proj)
         self.params = [*ln2.parameters(), *mlp.parameters(), *proj.parameters()]
         for p in self.params:
             p.requires_grad_(True)
@@ -173,22 +185,43 @@ class TTAEngine:
         self._forward = forward
         self.model = head
 
+    def _map_bf16(self) -> torch.Tensor:
+        """New-map embeddings of every patch, scope mlp, with bf16 matmuls on the weights' change only.
+
+        With base weights W0 and activations a0 = LN2_0(r), z0 = a0 W1_0^T + b1_0 (cached), the
+        adapted pre-activation is exactly z = z0 + [a - a0 | a0] [W1 | W1 - W1_0]^T + (b1 - b1_0),
+        and fc2 likewise around u0 = act(z0). Only the bracketed terms - small beside z0 - are
+        rounded to bf16, so the adaptation (weights moved by ~lr) survives, which a bf16 copy of
+        the adapted weights (8 significant bits, ~4e-3 relative) would round away. Projection fp32."""
+        ln2, mlp, proj = self._mlp_modules
+        c = self._cache
+        w0 = dict(zip(("g", "b", "w1", "b1", "w2", "b2"), self._base[:6], strict=True))
+
+        def delta_matmul(act: torch.Tensor, act0: torch.Tensor, weight: torch.Tensor, weight0: torch.Tensor):
+            lhs = torch.cat((act - act0, act0), dim=1).to(torch.bfloat16)
+            rhs = torch.cat((weight, weight - weight0), dim=1).to(torch.bfloat16)
+            return (lhs @ rhs.T).float()
+
+        a = c["normed"] * ln2.weight + ln2.bias
+        z = c["z0"] + delta_matmul(a, c["a0"], mlp.fc1.weight, w0["w1"]) + (mlp.fc1.bias - w0["b1"])
+        u = mlp.act(z)
+        y = c["y0"] + delta_matmul(u, c["u0"], mlp.fc2.weight, w0["w2"]) + (mlp.fc2.bias - w0["b2"])
+        return F.normalize(proj(self.pre_mlp + y), dim=-1)
+
+    def map_scores(self) -> torch.Tensor:
+        """Scores of every patch for the new map, at the engine's precision (no autograd)."""
+        with torch.inference_mode():
+            if self.precision == "bf16":
+                return torch.sigmoid(self.logit_scale * (self._map_bf16() @ self.query))
+            return self.scores()
+
     def _reset(self) -> None:
         with torch.no_grad():
             for p, base in zip(self.params, self._base, strict=True):
                 p.copy_(base)
 
-    def _autocast(self) -> contextlib.AbstractContextManager:
-        if self.precision == "bf16":
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return contextlib.nullcontext()
-
-    def scores(self, query_index: torch.Tensor | None = None, map_precision: bool = False) -> torch.Tensor:
-        """Patch scores sigmoid(s * cos(emb, query)); `map_precision`: the forward at the engine's
-        `precision` (the new map's regeneration; the loss pass always runs in fp32)."""
-        with self._autocast() if map_precision else contextlib.nullcontext():
-            emb = self._forward(query_index)
-        emb = emb.float()  # the query dot product in fp32 (a no-op at fp32)
+    def scores(self, query_index: torch.Tensor | None = None) -> torch.Tensor:
+        emb = self._forward(query_index)
         return torch.sigmoid(self.logit_scale * (emb @ self.query))
 
     # -------------------------------------------------------------------------------------------
@@ -214,8 +247,7 @@ class TTAEngine:
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
-        with torch.inference_mode():  # regeneration: no autograd bookkeeping at all
-            probs = self.scores(map_precision=True).double().numpy()
+        probs = self.map_scores().double().numpy()  # regeneration: inference mode, no autograd
         self.last_loss = float(loss.detach())
         self.last_scores = ScoreMap.from_probabilities(to_grid(probs, self.grid))
         return self.last_scores.planner

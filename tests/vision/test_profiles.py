@@ -14,7 +14,7 @@ SHIPPED = ("x86-cpu-2", "x86-cpu-8", "orin-agx", "orin-nx", "orin-nano")
 def test_shipped_profile_loads_with_budgets_and_sourced_latencies(name):
     p = load_profile(name)
     assert p.name == name and p.path == PROFILES_DIR / f"{name}.yaml"
-    assert p.tta.scope == "head" and p.tta.period_steps == 20 and p.tta.deadline_s > 0
+    assert p.tta.scope in ("head", "mlp") and p.tta.period_steps == 20 and p.tta.deadline_s > 0
     assert set(p.budgets) <= set(BUDGET_KEYS) and {"tta_update_s", "first_map_s", "kmeans_s"} <= set(
         p.budgets
     )

@@ -111,3 +111,20 @@ def test_bf16_map_is_close_to_fp32_and_the_step_is_the_same(encoder):
     assert np.abs(m32 - m16).max() < 0.05 and not np.array_equal(m32, m16)
     with pytest.raises(Exception, match="precision"):
         TTAEngine(encoder, QUERY, scope="mlp", regions=REGIONS, precision="fp16")
+    assert TTAEngine(encoder, QUERY, scope="head", regions=REGIONS, precision="bf16").precision == "fp32"
+
+
+def test_bf16_map_keeps_a_reference_lr_adaptation(encoder):
+    """At the reference lr the weights move by ~1e-5: the bf16 map must still show the fp32 change
+    (only the change is rounded), where a bf16 forward of the adapted weights rounds it away."""
+    f32 = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=1.0, regions=REGIONS)
+    b16 = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=1.0, regions=REGIONS, precision="bf16")
+    base = f32.map_scores().clone()
+    assert torch.allclose(b16.map_scores(), base, atol=1e-6)  # no change: exactly the cached base
+    f32.update(SAMPLES, 500)
+    b16.update(SAMPLES, 500)
+    d32, d16 = f32.map_scores() - base, b16.map_scores() - base
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        naive = torch.sigmoid(f32.logit_scale * (f32._forward(None).float() @ f32.query)) - base
+    err, naive_err = float((d16 - d32).abs().max()), float((naive - d32).abs().max())
+    assert float(d32.abs().max()) > 0 and err < 0.05 * float(d32.abs().max()) and err < naive_err / 10
