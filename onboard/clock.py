@@ -1,7 +1,9 @@
 """Clocks own all waiting: the runtime never calls asyncio.sleep / time.time directly.
 
 `RealClock` follows wall time; `SimClock` runs simulated time `speedup` times faster than
-real time (speedup=inf jumps straight to the next deadline).
+real time (speedup=inf jumps straight to the next deadline). `Ticker` keeps a periodic loop's
+period on any of them (every loop's period is in onboard/periods.py); the clock is injected
+wherever time is read, so timing tests run on a fake clock (tests/fakes/clock.py).
 """
 
 from __future__ import annotations
@@ -27,10 +29,6 @@ class Clock(ABC):
     def rate(self) -> float:
         """Clock seconds per wall second (1 for real time; the speed-up of a simulated clock)."""
         return float(getattr(self, "speedup", 1.0))
-
-    def monotonic_wall(self) -> float:
-        """Real wall time, for measuring loop lag and latencies whatever the clock."""
-        return time.perf_counter()
 
 
 class RealClock(Clock):

@@ -120,6 +120,7 @@ class MissionRunner:
         )
         self.end_reason: Reason | None = None
         self.end_detail = ""
+        self.finished = False  # run() has returned (or raised)
         self.session = 1
         self.wall_prev_s = 0.0  # wall seconds of the sessions before this one
         self.wall_s = 0.0  # ... and with this one, once it ended
@@ -198,6 +199,7 @@ class MissionRunner:
                      wall_s=round(self.wall_s, 3), **self.lag.report())  # fmt: skip
             self.log.close()
             self.track_file.close()
+            self.finished = True
         return self.result()
 
     async def _fly(self) -> None:

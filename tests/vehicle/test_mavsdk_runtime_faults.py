@@ -36,7 +36,7 @@ def commands_after(sitl, wall_t: float) -> list[int]:
 async def when(flight, predicate) -> float | None:
     """Monotonic time at which `predicate()` first held during the mission (None: it never did)."""
     while not predicate():
-        if hasattr(flight.runner, "wall_s"):  # the runner has finished
+        if flight.runner.finished:
             return None
         await asyncio.sleep(0.005)
     return time.monotonic()
