@@ -12,7 +12,8 @@ threads: 1
 tta:
   period_steps: 20     # reference trigger: every 20 steps, or after a step that found a target
   deadline_s: 2.0      # real seconds; a later update is dropped, the last map stays in use
-  scope: head          # adapt the bundle head (last block + projection) on cached trunk tokens
+  scope: mlp           # last block's LN2 + MLP + projection; its attention output cached per tile
+  precision: bf16      # the new map's matmuls in bf16 (AMX-BF16 on this Xeon); use fp32 on a CPU without
 # Expected latencies (seconds) with the real ViT-L/14 @ 336 architecture (random weights: dense-layer
 # timings do not depend on the values). See latency_notes for where each figure comes from.
 expected_latency_s:

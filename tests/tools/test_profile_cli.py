@@ -26,7 +26,9 @@ def _figures_are_sane(out: dict, scopes=("head", "last-k", "mlp", "full")) -> No
         assert isinstance(out[key], float) and out[key] > 0, key
     assert set(out["tta_update_s"]) == set(scopes)
     scope = out["profile_tta_scope"] if out["profile_tta_scope"] in scopes else scopes[0]
-    assert out["speedup_vs_reference"] == pytest.approx(out["reference_update_s"] / out["tta_update_s"][scope])
+    assert out["speedup_vs_reference"] == pytest.approx(
+        out["reference_update_s"] / out["tta_update_s"][scope]
+    )
     by_scope = out["speedup_vs_reference_by_scope"]
     assert set(by_scope) == set(scopes)
     for scope in scopes:
@@ -70,10 +72,13 @@ def test_profile_bundle_compares_trunk_precisions(tmp_path):
     export_bundle(model, tmp_path / "b", int8=True, fp16=False, parity_image_count=1)
     out_path = tmp_path / "p.json"
     rc = main(["profile", "--bundle", str(tmp_path / "b"), "--profile", "x86-cpu-2", "--json", str(out_path),
-               "--scopes", "head,last-k,full", *FAST])  # fmt: skip
+               *FAST])  # fmt: skip
     assert rc == 0
     out = json.loads(out_path.read_text())
-    _figures_are_sane(out, ("head", "last-k", "full"))
+    _figures_are_sane(out)
+    check = out["tta_precision_check"]  # x86-cpu-2: mlp scope with a bf16 map, checked against fp32
+    assert check["scope"] == "mlp" and check["precision"] == "bf16" and check["fp32_update_s"] > 0
+    assert 0 <= check["planner_map_max_abs_diff"] < 0.05
     assert out["source"]["trunk"] == "onnxruntime CPUExecutionProvider int8"
     assert set(out["trunk_precisions"]) == {"fp32", "int8"} == set(out["first_map_by_precision"])
     assert -1 <= out["int8_patch_cosine_min"] <= 1 and out["int8_trunk_speedup_vs_fp32"] > 0

@@ -33,10 +33,12 @@ def test_profile_command_ends_with_the_verdict_line(tmp_path, capsys):
     cfg = tmp_path / "tiny.json"
     cfg.write_text(json.dumps({"image_size": 56, "patch_size": 14, "hidden_size": 32, "num_hidden_layers": 2,
                                "num_attention_heads": 2, "intermediate_size": 64, "projection_dim": 512}))  # fmt: skip
-    argv = ["profile", "--arch-config", str(cfg), "--profile", "x86-cpu-2", "--scopes", "head", "--repeats", "1",
+    argv = ["profile", "--arch-config", str(cfg), "--profile", "x86-cpu-2", "--scopes", "mlp", "--repeats", "1",
             "--tiles", "1", "--threads", "1", "--steps", "30", "--positives", "2", "--json", str(tmp_path / "p.json")]  # fmt: skip
     assert main(argv) == 0
     out = capsys.readouterr().out.strip().splitlines()
     budgets = json.loads((tmp_path / "p.json").read_text())["budgets"]
-    assert out[-1] == verdict("x86-cpu-2", budgets, "head")  # the last line, not wrapped
+    assert out[-1] == verdict(
+        "x86-cpu-2", budgets, "mlp"
+    )  # the last line, not wrapped (mlp: the profile's scope)
     assert "FAIL (or none set)" not in " ".join(out)
