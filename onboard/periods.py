@@ -24,4 +24,7 @@ LAG_INTERVAL_S = 0.005  # wall seconds the loop-lag probe sleeps (onboard.runtim
 # vehicle adapters
 MAVSDK_POLL_S = 0.05  # wall seconds: MavsdkVehicle's fault monitor and its waits for a state
 STALL_WATCHDOG_PERIOD_S = 0.05  # wall seconds between the stall watchdog thread's checks
+GCS_TICK_S = 0.05  # wall seconds the ground-station thread waits for its queue when nothing wakes it
 SIM_VEHICLE_POLL_S = 0.25  # clock seconds between SimVehicle's checks while waiting for take-off
+# (the offboard carrot's cadence is MavsdkVehicleConfig.offboard_rate_hz; sitl-lite, the test vehicle,
+# keeps its own simulation tick)

@@ -9,7 +9,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from onboard.config import PLANNER_NAMES
 from onboard.errors import UserError
@@ -17,7 +17,7 @@ from onboard.runtime.run_dir import TRACK_HEADER, RunDir  # noqa: F401  (TRACK_H
 
 if TYPE_CHECKING:
     from onboard.config import MissionConfig
-    from onboard.runtime.mission import MissionRunner
+    from onboard.runtime.mission import MissionParts, MissionRunner
     from onboard.runtime.records import MissionResult, StepTaken
 
 DEMO_MISSION_FILE = Path(__file__).resolve().parent.parent / "assets" / "demo" / "mission.yaml"
@@ -52,7 +52,7 @@ or taken off).
 """
 
 
-def register(subparsers) -> None:
+def register(subparsers: Any) -> None:  # argparse's _SubParsersAction
     p = subparsers.add_parser(
         "run",
         help="fly a search mission (default: the bundled SynthAVS demo on the simulated vehicle)",
@@ -92,7 +92,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def load_config(args):
+def load_config(args: argparse.Namespace) -> MissionConfig:
     import dataclasses
 
     from onboard.config import load_mission, parse_mission
@@ -123,7 +123,7 @@ def load_config(args):
     return dataclasses.replace(cfg, **changes)
 
 
-def prepare_output(out: Path, resume: bool, fresh: bool) -> dict | None:
+def prepare_output(out: Path, resume: bool, fresh: bool) -> dict[str, Any] | None:
     """The checkpoint to resume from, or None after clearing the outputs of a previous mission.
 
     A directory holding a mission (finished or not) is never overwritten silently: --resume
@@ -152,15 +152,15 @@ def prepare_output(out: Path, resume: bool, fresh: bool) -> dict | None:
     return None
 
 
-def reserve_detector_port(parts) -> None:
+def reserve_detector_port(parts: MissionParts) -> None:
     """Bind an external detector's UDP port before the flight: a port in use is exit 2 naming it."""
     bind = getattr(parts.source, "bind", None)
     if bind is not None:
         bind()
 
 
-def run(args) -> int:
-    from onboard.config import load_profile
+def run(args: argparse.Namespace) -> int:
+    from onboard.device_profile import load_profile
     from onboard.runtime.assemble import build_parts
     from onboard.runtime.live_map import serve_live_map
     from onboard.runtime.mission import MissionRunner
@@ -235,7 +235,7 @@ def _fly(runner: MissionRunner, cfg: MissionConfig, quiet: bool) -> MissionResul
         return asyncio.run(runner.run())
 
 
-def _report(summary: dict, paths: dict) -> None:
+def _report(summary: dict[str, Any], paths: dict[str, Path]) -> None:
     from rich.console import Console
     from rich.table import Table
 

@@ -29,11 +29,11 @@ import threading
 import time
 
 from onboard.config import GcsConfig
+from onboard.periods import GCS_TICK_S
 from onboard.runtime.board_status import BoardStatus
 from onboard.runtime.gcs_report import GcsLine, GcsReport
 
 log = logging.getLogger(__name__)
-TICK_S = 0.05  # wall seconds between checks of the queue when nothing wakes the thread
 KEEPALIVE_PERIODS = 5  # progress values are repeated at least every this many periods (late GCS)
 DETACH_TIMEOUT_S = 3.0
 
@@ -127,7 +127,7 @@ class MavsdkGcsLink:
                 status_due = now + status_period
             if stopping:
                 return
-            self._wake.wait(TICK_S)
+            self._wake.wait(GCS_TICK_S)
             self._wake.clear()
 
     def _send_text(self, line: GcsLine) -> None:

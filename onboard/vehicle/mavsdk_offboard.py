@@ -15,7 +15,7 @@ from collections.abc import Awaitable, Callable
 from mavsdk.asyncio.plugins.offboard import PositionNedYaw
 from pyproj import Geod
 
-from onboard.clock import Clock, RealClock
+from onboard.clock import Clock, RealClock, Ticker
 from onboard.vehicle.base import GeoPoint, VehicleError
 
 GEOD = Geod(ellps="WGS84")
@@ -60,6 +60,7 @@ class OffboardSetpoints:
         """Move the setpoint from start to goal at `speed` (MAVSDK re-sends the last one)."""
         length = math.dist(start, goal)
         t0 = self._clock.now()
+        tick = Ticker(1.0 / self._rate_hz, self._wall)  # the carrot's cadence: wall time
         while not self._stopped():
             frac = 1.0 if length < 1e-6 else min(1.0, speed * (self._clock.now() - t0) / length)
             await self._set(
@@ -67,7 +68,7 @@ class OffboardSetpoints:
             )
             if frac >= 1.0:
                 return
-            await self._wall.sleep(1.0 / self._rate_hz)
+            await tick.wait()
 
     def cancel(self) -> None:
         """Stop moving the carrot (the last setpoint stays: the vehicle stops there)."""
