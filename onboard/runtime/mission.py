@@ -66,7 +66,7 @@ from onboard.runtime.sinks import (
     read_track,
 )
 from onboard.runtime.tta_scheduler import MapUpdate, TTAScheduler
-from onboard.vehicle.base import VehicleError
+from onboard.vehicle.base import Vehicle, VehicleError
 
 __all__ = ["MissionAbort", "MissionParts", "MissionRunner", "read_track"]
 
@@ -79,7 +79,7 @@ class MissionParts:
     grid: GeoGrid
     initial_map: np.ndarray
     planner: Planner
-    vehicle: Any  # a Vehicle (typed loosely: tests wrap its methods)
+    vehicle: Vehicle
     source: DetectionSource
     clock: Clock
     tta_update: MapUpdate | None
