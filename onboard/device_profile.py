@@ -39,6 +39,14 @@ class DeviceProfile:
     description: str = ""
     latency_notes: dict[str, str] = field(default_factory=dict)  # per-figure source: published/estimated
     budgets: dict[str, float] = field(default_factory=dict)  # BUDGET_KEYS -> limit checked by the profiler
+    # onnxruntime session options (issue 16): the trunk runs once per tile, before the search, so it
+    # may use more threads than the TTA worker; spin_wait false: idle pool threads sleep at once.
+    trunk_threads: int | None = None  # intra-op threads of the trunk session (None: `threads`)
+    spin_wait: bool = True  # onnxruntime session.intra_op.allow_spinning (its default: on)
+
+    @property
+    def trunk_intra_op_threads(self) -> int:
+        return self.threads if self.trunk_threads is None else self.trunk_threads
 
 
 # Limits `searchtta profile` checks: *_s and *_mb are maxima, min_speedup_vs_reference a minimum.
@@ -77,6 +85,8 @@ def load_profile(name_or_path: str | Path) -> DeviceProfile:
         description=s.text("description") or "",
         latency_notes=_latency_notes(s.sub("latency_notes")),
         budgets=_budgets(s.sub("budgets")),
+        trunk_threads=s.pos_int("trunk_threads"),
+        spin_wait=s.boolean("spin_wait", True),
     )
     s.check_unknown()
     return profile

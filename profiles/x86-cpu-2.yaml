@@ -9,6 +9,11 @@ precision: int8        # dynamic-quantised trunk/head ONNX (bundle variant *_int
 # mission loop, MAVLink and the detector. Measured on a shared 2-core VM (load ~4): with 2 threads the
 # OpenMP barriers waited on a descheduled core and the head-scope update took 6.6 s; with 1 thread 0.36 s.
 threads: 1
+# The trunk runs once per tile, before the search starts: it may take both cores. Spin-waiting off:
+# on a shared 2-core VM (load ~9) the int8 ViT-L trunk took 3.9 s with 2 sleeping threads, 6.4 s with
+# 2 spinning and 5.9 s with 1 (medians of 3, interleaved).
+trunk_threads: 2
+spin_wait: false
 tta:
   period_steps: 20     # reference trigger: every 20 steps, or after a step that found a target
   deadline_s: 2.0      # real seconds; a later update is dropped, the last map stays in use
@@ -29,12 +34,13 @@ latency_notes:
   kmeans: "measured: same runs, select_regions on 576 x 512 (k = 1..8 + silhouettes): 0.18 s and 0.19 s"
   planner_step: "measured: same runs, Information Surfing next_cell, median of 50"
 latency_source: "`searchtta profile` with the ViT-L/14@336 architecture on the project's shared 2-core x86-64 VM (2026-12-13)"
-# Limits `searchtta profile` checks (pass/fail). *_s / *_mb are maxima; min_speedup_vs_reference
-# is the head-scope update's required speed-up over the reference procedure in the same run.
+# Limits `searchtta profile` checks (pass/fail): issue 16's targets for ViT-L on this class of machine.
+# *_s / *_mb are maxima; min_speedup_vs_reference is the profile scope's required speed-up over the
+# reference procedure in the same run.
 budgets:
-  first_map_s: 30.0          # once per tile, before the search starts
-  tta_update_s: 0.5          # head scope: one step + map regeneration
+  first_map_s: 1.2           # once per tile, before the search starts (int8 trunk)
+  tta_update_s: 0.15         # mlp scope: one step + new map
   kmeans_s: 2.0              # once per episode
   planner_step_s: 0.05       # per cell; a cell takes seconds to fly
-  peak_rss_mb: 6000          # runtime path (trunk session + head + TTA), before the reference timing
-  min_speedup_vs_reference: 25
+  peak_rss_mb: 1500          # the runtime path alone, in a fresh process (docs/profiles.md)
+  min_speedup_vs_reference: 80

@@ -19,6 +19,7 @@ import os
 import platform
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -147,7 +148,7 @@ def verdict(profile: str, budgets: dict, scope: str) -> str:
     return f"profile {profile}: {head}: " + "; ".join(items)
 
 
-def _trunk_precisions(bundle, providers, threads, tiles, repeats, say) -> dict:
+def _trunk_precisions(bundle, providers, ort, tiles, repeats, say) -> dict:
     """Each trunk precision of the bundle: median run time and patch cosine vs the fp32 trunk."""
     from onboard.vision.bundle import HEAD_INPUT, HEAD_OUTPUT, TRUNK_INPUT, TRUNK_OUTPUT
     from onboard.vision.encoder import open_session
@@ -158,9 +159,10 @@ def _trunk_precisions(bundle, providers, threads, tiles, repeats, say) -> dict:
     pixels = [preprocess_rgb(t, pre.image_size, tuple(pre.mean), tuple(pre.std)) for t in tiles]
     gpu = providers[0] != "CPUExecutionProvider"
     wanted = [p for p in ("fp32", "int8" if not gpu else "fp16") if bundle.find("trunk", p)]
-    head32 = open_session(bundle.path("head", "fp32"), providers, threads)
+    head32 = open_session(bundle.path("head", "fp32"), providers, ort.threads, allow_spinning=ort.spin)
     say(f"timing the {', '.join(wanted)} trunks (interleaved, so load changes hit them alike)")
-    sessions = {p: open_session(bundle.path("trunk", p), providers, threads) for p in wanted}
+    sessions = {p: open_session(bundle.path("trunk", p), providers, ort.trunk_threads, allow_spinning=ort.spin)
+                for p in wanted}  # fmt: skip
     runs: dict[str, list[float]] = {p: [] for p in wanted}
     patches: dict[str, list[np.ndarray]] = {p: [] for p in wanted}
     for px in pixels:
@@ -203,15 +205,14 @@ def _precision_check(encoder, query, engine, samples, step: int, args) -> dict:
             "planner_map_corr": float(np.corrcoef(a.ravel(), b.ravel())[0, 1])}  # fmt: skip
 
 
-def _first_maps(bundle, providers, threads, tiles, query, repeats, say) -> dict:
+def _first_maps(bundle, providers, ort, tiles, query, repeats, say) -> dict:
     """First score map (trunk + head + map, SatelliteEncoder as a mission builds it) per trunk
     precision of the bundle, interleaved run by run so load changes hit them alike."""
-    from onboard.vision.encoder import SatelliteEncoder
 
     gpu = providers[0] != "CPUExecutionProvider"
     wanted = [p for p in ("fp32", "int8" if not gpu else "fp16") if bundle.find("trunk", p)]
     say(f"first map per trunk precision ({', '.join(wanted)})")
-    encoders = {p: SatelliteEncoder(bundle, p, providers, intra_op_threads=threads) for p in wanted}
+    encoders = {p: ort.encoder(bundle, p, providers) for p in wanted}
     runs: dict[str, list[float]] = {p: [] for p in wanted}
     for enc in encoders.values():
         enc.encode(tiles[0])  # warm-up
@@ -232,7 +233,8 @@ print("PROBE " + json.dumps(runtime_probe(**json.loads(sys.argv[1]))))
 
 
 def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scope: str, tta_precision: str,
-                  steps: int, positives: int) -> dict:  # fmt: skip
+                  steps: int, positives: int, trunk_threads: int | None = None,
+                  spin: bool | None = None) -> dict:  # fmt: skip
     """The runtime path alone, in a fresh process (what a mission holds): bundle, encoder at the
     profile's precision, first map, k-means regions, the TTA engine of the profile's scope and two
     updates, planner steps; its peak RSS and first-map time."""
@@ -240,13 +242,12 @@ def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scop
     from onboard.core.regions import select_regions
     from onboard.planners.info_surfing import InformationSurfingPlanner
     from onboard.vision.bundle import load_bundle
-    from onboard.vision.encoder import SatelliteEncoder
     from onboard.vision.profiling import peak_rss_mb, random_walk_samples
     from onboard.vision.tta import TTAEngine
 
     torch.set_num_threads(threads)
     b = load_bundle(bundle)
-    encoder = SatelliteEncoder(b, precision, (provider,), intra_op_threads=threads)
+    encoder = OrtOptions(threads, trunk_threads or threads, spin).encoder(b, precision, (provider,))
     tiles, query = _tiles(1)
     cfg = b.manifest.vision_config
     if query.shape != (cfg.projection_dim,):
@@ -269,6 +270,21 @@ def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scop
     return {"precision": precision, "scope": scope, "tta_precision": tta_precision, "threads": threads,
             "first_map_cold_s": first, "peak_rss_mb_after_first_map": after_map,
             "peak_rss_mb": peak_rss_mb()}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class OrtOptions:
+    """onnxruntime session options of a run: head/TTA threads, trunk threads, spin-waiting."""
+
+    threads: int
+    trunk_threads: int
+    spin: bool | None
+
+    def encoder(self, bundle, precision: str, providers):
+        from onboard.vision.encoder import SatelliteEncoder
+
+        return SatelliteEncoder(bundle, precision, providers, intra_op_threads=self.threads,
+                                trunk_threads=self.trunk_threads, allow_spinning=self.spin)  # fmt: skip
 
 
 def _run_probe(**kwargs) -> dict:
@@ -318,11 +334,16 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     if args.repeats < 1 or args.tiles < 1:
         raise UserError("--repeats and --tiles must be at least 1")
     threads = args.threads or profile.threads
+    trunk_threads = args.trunk_threads or (
+        threads if profile.trunk_threads is None else profile.trunk_threads
+    )
+    ort = OrtOptions(threads, trunk_threads, profile.spin_wait)
     torch.set_num_threads(threads)
     load_before = os.getloadavg()
     tiles, query = _tiles(args.tiles)
     result: dict = {"profile": profile.name, "profile_tta_scope": profile.tta.scope, "machine": {
-        "cpus": os.cpu_count(), "threads": threads, "platform": platform.platform(),
+        "cpus": os.cpu_count(), "threads": threads, "trunk_threads": trunk_threads,
+        "ort_spin_wait": profile.spin_wait, "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(), "torch": torch.__version__,
         "load_avg_before": [round(x, 2) for x in load_before]}}  # fmt: skip
     tmp = None
@@ -330,7 +351,6 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     providers = (profile.execution_provider,)
     if args.bundle:
         from onboard.vision.bundle import load_bundle
-        from onboard.vision.encoder import SatelliteEncoder
 
         say("verifying the bundle")
         bundle = load_bundle(args.bundle)
@@ -339,7 +359,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
             raise UserError(
                 f"bundle {bundle.root} has no {precision} trunk (profile {profile.name}); use --precision"
             )
-        encoder = SatelliteEncoder(bundle, precision, providers, intra_op_threads=threads)
+        encoder = ort.encoder(bundle, precision, providers)
         result["source"] = {"bundle": str(bundle.root), "name": bundle.manifest.name,
                             "trunk": f"onnxruntime {providers[0]} {precision}"}  # fmt: skip
         cfg = bundle.manifest.vision_config
@@ -350,7 +370,6 @@ def run_profile(args, say=lambda _msg: None) -> dict:
         if args.arch_trunk == "onnx":
             from export.satellite import export_bundle
             from onboard.vision.bundle import load_bundle
-            from onboard.vision.encoder import SatelliteEncoder
 
             say("exporting the random-weight model to a temporary ONNX bundle")
             tmp = tempfile.TemporaryDirectory(prefix="searchtta-profile-")
@@ -358,7 +377,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
             res = export_bundle(model, Path(tmp.name) / "b", int8=int8, fp16=False, parity_image_count=1)
             precision = "int8" if int8 and "int8" not in res.dropped else "fp32"
             bundle = load_bundle(res.bundle_dir)
-            encoder = SatelliteEncoder(bundle, precision, providers, intra_op_threads=threads)
+            encoder = ort.encoder(bundle, precision, providers)
             result["source"]["trunk"] = f"onnxruntime {providers[0]} {precision} (temporary export)"
         else:
             encoder = TorchTrunkEncoder(model)
@@ -420,6 +439,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     if args.bundle or tmp is not None:  # a mission's memory: the runtime path alone, in a fresh process
         say("runtime path in a fresh process (peak RSS)")
         probe = _run_probe(bundle=str(bundle.root), precision=precision, provider=providers[0], threads=threads,
+                           trunk_threads=trunk_threads, spin=profile.spin_wait,
                            scope=profile.tta.scope, tta_precision=tta_precision, steps=args.steps,
                            positives=args.positives)  # fmt: skip
         result["runtime_path"] = probe
@@ -455,9 +475,9 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     result["peak_rss_mb_total"] = peak_rss_mb()
 
     if args.bundle or tmp is not None:  # every trunk precision of the (possibly temporary) bundle
-        result["trunk_precisions"] = _trunk_precisions(bundle, providers, threads, tiles, args.repeats, say)
+        result["trunk_precisions"] = _trunk_precisions(bundle, providers, ort, tiles, args.repeats, say)
         result["first_map_by_precision"] = _first_maps(
-            bundle, providers, threads, tiles, query, args.repeats, say
+            bundle, providers, ort, tiles, query, args.repeats, say
         )
         tp = result["trunk_precisions"]
         if "int8" in tp and "fp32" in tp:
@@ -561,6 +581,9 @@ def register(subparsers) -> None:
     p.add_argument("--json", metavar="PATH", help="write every figure and budget verdict as JSON")
     p.add_argument("--precision", choices=("fp32", "fp16", "int8"), help="override the profile's precision")
     p.add_argument("--threads", type=int, help="override the profile's thread count")
+    p.add_argument(
+        "--trunk-threads", type=int, help="override the profile's trunk_threads (the trunk session)"
+    )
     p.add_argument("--arch-trunk", choices=("torch", "onnx"), default="torch",
                    help="--arch: run the trunk in torch (default) or export it to a temporary ONNX bundle")  # fmt: skip
     p.add_argument("--split-block", type=int, help="--arch: first head block (default: the last block)")

@@ -51,7 +51,12 @@ class Encoder(ABC):
         return ScoreMap.from_embeddings(self.patch_embeddings(), query, self.grid, self.logit_scale)
 
 
-def _session_options(intra_op_threads: int | None, inter_op_threads: int | None, profile_prefix: str | None):
+def _session_options(
+    intra_op_threads: int | None,
+    inter_op_threads: int | None,
+    profile_prefix: str | None,
+    allow_spinning: bool | None = None,
+):
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -59,6 +64,8 @@ def _session_options(intra_op_threads: int | None, inter_op_threads: int | None,
         opts.intra_op_num_threads = int(intra_op_threads)
     if inter_op_threads is not None:
         opts.inter_op_num_threads = int(inter_op_threads)
+    if allow_spinning is not None:  # off: pool threads sleep instead of spinning (shared / busy cores)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if allow_spinning else "0")
     if profile_prefix is not None:
         opts.enable_profiling = True
         opts.profile_file_prefix = str(profile_prefix)
@@ -66,7 +73,12 @@ def _session_options(intra_op_threads: int | None, inter_op_threads: int | None,
 
 
 def open_session(
-    path, providers: Sequence[str], intra_op_threads=None, inter_op_threads=None, profile_prefix=None
+    path,
+    providers: Sequence[str],
+    intra_op_threads=None,
+    inter_op_threads=None,
+    profile_prefix=None,
+    allow_spinning: bool | None = None,
 ):
     """An onnxruntime session that really uses the first requested provider (no silent CPU fallback).
 
@@ -83,7 +95,7 @@ def open_session(
     try:
         session = ort.InferenceSession(
             str(path),
-            _session_options(intra_op_threads, inter_op_threads, profile_prefix),
+            _session_options(intra_op_threads, inter_op_threads, profile_prefix, allow_spinning),
             providers=list(providers),
         )
     except Exception as exc:  # onnxruntime raises its own Fail / InvalidGraph types
@@ -104,6 +116,8 @@ class SatelliteEncoder(Encoder):
         intra_op_threads: int | None = None,
         inter_op_threads: int | None = None,
         head_runtime: str = "onnx",
+        trunk_threads: int | None = None,
+        allow_spinning: bool | None = None,
     ) -> None:
         if head_runtime not in ("onnx", "torch"):
             raise UserError(f"head_runtime must be 'onnx' or 'torch', got {head_runtime!r}")
@@ -115,20 +129,30 @@ class SatelliteEncoder(Encoder):
         self.embedding_dim = m.embedding_dim
         self.logit_scale = m.logit_scale
         self.precision = precision
-        threads = (intra_op_threads, inter_op_threads)
-        self._trunk = open_session(bundle.path("trunk", precision), providers, *threads)
+        trunk = intra_op_threads if trunk_threads is None else trunk_threads
+        self._trunk = open_session(bundle.path("trunk", precision), providers, trunk, inter_op_threads,
+                                   allow_spinning=allow_spinning)  # fmt: skip
         self._head_session = None
         if head_runtime == "onnx":
             head_path = bundle.find("head", precision) or bundle.find("head", "fp32")
             if head_path is None:
                 raise UserError(f"bundle {bundle.root}: no ONNX head (use head_runtime='torch')")
-            self._head_session = open_session(head_path, providers, *threads)
+            self._head_session = open_session(head_path, providers, intra_op_threads, inter_op_threads,
+                                              allow_spinning=allow_spinning)  # fmt: skip
         self._base_head_state = {k: v.float() for k, v in bundle.head_state_dict().items()}
         self._torch_head: ClipVisionHead | None = None
         if head_runtime == "torch":
             self._torch_head = self.build_torch_head()  # also validates head.safetensors up front
         self._tokens: np.ndarray | None = None
         self._patches: np.ndarray | None = None
+
+    @classmethod
+    def from_profile(cls, bundle: ModelBundle, profile, precision: str | None = None) -> SatelliteEncoder:
+        """The encoder a device profile asks for: provider, precision (default the profile's),
+        `threads` for the head session, `trunk_threads` for the trunk, `spin_wait`."""
+        return cls(bundle, precision or profile.precision, (profile.execution_provider,),
+                   intra_op_threads=profile.threads, trunk_threads=profile.trunk_intra_op_threads,
+                   allow_spinning=profile.spin_wait)  # fmt: skip
 
     def encode(self, rgb: np.ndarray) -> None:
         pre = self.bundle.manifest.preprocessing
