@@ -27,6 +27,8 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 from onboard.config import GcsConfig
 from onboard.periods import GCS_TICK_S
@@ -40,7 +42,10 @@ DETACH_TIMEOUT_S = 3.0
 
 class MavsdkGcsLink:
     def __init__(
-        self, cfg: GcsConfig | None = None, board: BoardStatus | None = None, wall=time.monotonic
+        self,
+        cfg: GcsConfig | None = None,
+        board: BoardStatus | None = None,
+        wall: Callable[[], float] = time.monotonic,
     ) -> None:
         self.cfg = cfg or GcsConfig()
         self.board = board if board is not None else BoardStatus()
@@ -50,20 +55,21 @@ class MavsdkGcsLink:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._text = self._direct = None
+        self._text: Any = None  # MAVSDK's ServerUtility and MavlinkDirect, once attached
+        self._direct: Any = None
         self._t0 = wall()
         self.sent: list[tuple[float, str, str]] = []  # (wall, severity, text) of every STATUSTEXT sent
         self.send_failures = 0
 
     # ----- EventLog sink (mission loop) -----
-    def __call__(self, record: dict) -> None:
+    def __call__(self, record: dict[str, Any]) -> None:
         with self._lock:
             lines = self.report.observe(record, self._wall())
         if lines:
             self._wake.set()
 
     # ----- MavsdkVehicle companion -----
-    def attach(self, system) -> None:
+    def attach(self, system: Any) -> None:
         """The vehicle connected: `system` is MAVSDK's synchronous System (plugins are made here)."""
         if not self.cfg.enabled or self._thread is not None:
             return
@@ -90,8 +96,11 @@ class MavsdkGcsLink:
     def _finish(self) -> None:
         self._stop.set()
         self._wake.set()
-        self._thread.join(DETACH_TIMEOUT_S)
-        alive, self._thread = self._thread.is_alive(), None
+        thread, self._thread = self._thread, None
+        if thread is None:
+            return
+        thread.join(DETACH_TIMEOUT_S)
+        alive = thread.is_alive()
         if alive:  # a send still in MAVSDK: leave the plugins to the system's own teardown
             log.warning("ground station link did not stop within %g s", DETACH_TIMEOUT_S)
             return
@@ -139,7 +148,7 @@ class MavsdkGcsLink:
         except Exception as exc:  # link down, plugin gone: the GCS misses a line, the flight goes on
             self._failed("STATUSTEXT", exc)
 
-    def _send_message(self, name: str, fields: dict) -> None:
+    def _send_message(self, name: str, fields: dict[str, Any]) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
         try:
@@ -147,7 +156,7 @@ class MavsdkGcsLink:
         except Exception as exc:
             self._failed(name, exc)
 
-    def _send_values(self, values: dict, now: float) -> None:
+    def _send_values(self, values: dict[str, Any], now: float) -> None:
         boot_ms = int((now - self._t0) * 1000) & 0xFFFFFFFF
         for name, value in values.items():
             kind = "NAMED_VALUE_FLOAT" if isinstance(value, float) else "NAMED_VALUE_INT"

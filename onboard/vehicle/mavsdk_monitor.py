@@ -149,4 +149,5 @@ class FaultMonitor:
                 )
             )
             fault = self.fault
+        assert fault is not None  # set_fault just set it
         raise type(fault)(str(fault))

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
+from typing import Any
 
 from mavsdk.asyncio.plugins.offboard import PositionNedYaw
 from pyproj import Geod
@@ -27,13 +28,13 @@ class OffboardSetpoints:
     must end (a fault). `clock` times the carrot's progress (mission time: the vehicle's own
     time base); its cadence is wall time."""
 
-    def __init__(self, offboard, clock: Clock, rate_hz: float, call: Callable[..., Awaitable],
+    def __init__(self, offboard: Any, clock: Clock, rate_hz: float, call: Callable[..., Awaitable[Any]],
                  stopped: Callable[[], bool]) -> None:  # fmt: skip
         self._offboard, self._clock, self._rate_hz = offboard, clock, rate_hz
         self._call, self._stopped = call, stopped
         self._wall = RealClock()
         self.active = False  # OFFBOARD started by us and not stopped since
-        self._carrot: asyncio.Task | None = None
+        self._carrot: asyncio.Task[None] | None = None
 
     async def fly_to(self, pos: GeoPoint, ned: Ned, target: GeoPoint, rel_alt: float, speed_m_s: float,
                      yaw_now_deg: float, before_start: Callable[[], None]) -> None:  # fmt: skip
@@ -53,7 +54,7 @@ class OffboardSetpoints:
             self.active = True
         self._carrot = asyncio.get_running_loop().create_task(self._fly(ned, goal, yaw, speed_m_s))
 
-    async def _set(self, what: str, point, yaw: float) -> None:
+    async def _set(self, what: str, point: Sequence[float], yaw: float) -> None:
         await self._call(what, lambda: self._offboard.set_position_ned(PositionNedYaw(*point, yaw)))
 
     async def _fly(self, start: Ned, goal: Ned, yaw: float, speed: float) -> None:

@@ -12,7 +12,9 @@ import logging
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 
-_EXECUTORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_EXECUTORS: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, ThreadPoolExecutor] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 def size_default_executor(threads: int) -> None:
@@ -28,4 +30,9 @@ def route_mavsdk_log() -> None:
 
     levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
     mlog = logging.getLogger("mavsdk")
-    log_subscribe(lambda level, msg, _f, _l: mlog.log(levels.get(level, logging.ERROR), "%s", msg) or True)
+
+    def forward(level: LogLevel, msg: str, _file: str, _line: int) -> bool:
+        mlog.log(levels.get(level, logging.ERROR), "%s", msg)
+        return True  # handled: MAVSDK prints nothing itself
+
+    log_subscribe(forward)

@@ -13,6 +13,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 from onboard.clock import Clock
 from onboard.vehicle.base import GeoPoint, Telemetry
@@ -40,7 +41,7 @@ class TelemetryStreams:
         self.last_failsafe_text_wall = -math.inf
         self.status_text_count = 0  # STATUSTEXTs received so far (the list keeps the last few)
 
-    def start(self, telemetry, system) -> list[asyncio.Task]:
+    def start(self, telemetry: Any, system: Any) -> list[asyncio.Task[None]]:
         t = telemetry
         streams = {
             "position": (t.subscribe_position(), self._on_position),
@@ -61,7 +62,7 @@ class TelemetryStreams:
         return [loop.create_task(self._consume(name, stream, handler), name=f"mavsdk-{name}")
                 for name, (stream, handler) in streams.items()]  # fmt: skip
 
-    async def _consume(self, name: str, stream, handler) -> None:
+    async def _consume(self, name: str, stream: Any, handler: Callable[[Any], None]) -> None:
         try:
             async for value in stream:
                 try:
@@ -115,21 +116,21 @@ class TelemetryStreams:
         return [why for ok, why in checks if not ok]
 
     # ----- stream handlers -----
-    def _on_position(self, p) -> None:
+    def _on_position(self, p: Any) -> None:
         self.telem.position = GeoPoint(p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
         self.abs_alt_m = p.absolute_altitude_m
         self.last_position_wall = self.wall()
         self.telem.stamp = self.clock.now()
 
-    def _on_home(self, h) -> None:
+    def _on_home(self, h: Any) -> None:
         self.telem.home = GeoPoint(h.latitude_deg, h.longitude_deg, 0.0)
         self.home_abs_alt_m = h.absolute_altitude_m
 
-    def _on_battery(self, b) -> None:
+    def _on_battery(self, b: Any) -> None:
         pct = b.remaining_percent
         self.telem.battery_pct = float(pct) if math.isfinite(pct) else None
 
-    def _on_flight_mode(self, mode) -> None:
+    def _on_flight_mode(self, mode: Any) -> None:
         self.telem.flight_mode = mode.name
         self.on_change("flight_mode")
 
@@ -140,16 +141,16 @@ class TelemetryStreams:
     def _on_in_air(self, in_air: bool) -> None:
         self.telem.in_air = bool(in_air)
 
-    def _on_health(self, h) -> None:
+    def _on_health(self, h: Any) -> None:
         self.health = h
 
     def _on_health_all_ok(self, ok: bool) -> None:
         self.telem.health_ok = bool(ok)
 
-    def _on_attitude(self, e) -> None:
+    def _on_attitude(self, e: Any) -> None:
         self.telem.attitude_rpy_deg = (e.roll_deg, e.pitch_deg, e.yaw_deg)
 
-    def _on_status_text(self, s) -> None:
+    def _on_status_text(self, s: Any) -> None:
         texts = self.telem.status_texts
         texts.append(f"{s.type.name}: {s.text}")
         self.status_text_count += 1
@@ -157,7 +158,7 @@ class TelemetryStreams:
             self.last_failsafe_text_wall = self.wall()
         del texts[:-STATUS_TEXTS_KEPT]
 
-    def _on_ned(self, pv) -> None:
+    def _on_ned(self, pv: Any) -> None:
         self.ned = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
         self.ground_speed_m_s = math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s)
 

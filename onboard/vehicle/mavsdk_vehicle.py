@@ -26,7 +26,8 @@ Design (see deploy/README.md for the reasoning):
 Time: telemetry stamps are on the given clock (the mission's); the adapter's own timeouts and polls
 are wall time, as MAVLink's are. `action.arm_force()` is never called: in 4.1.0 it force-DISARMS.
 Size: the streams, the fault monitor, offboard setpoints and process set-up live in their own
-modules; what remains (~450 lines) is one command per Vehicle method, each with its PX4 caveat.
+modules; what remains (~470 lines) is one command per Vehicle method, each with its PX4 caveat,
+and the typed MAVSDK plugins they use; splitting it further would split those caveats from their commands.
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError, MavsdkError
 from mavsdk.asyncio.plugins.action import Action, ActionAsync
@@ -46,14 +49,22 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from onboard.clock import Clock, RealClock, Ticker
 from onboard.errors import UserError
 from onboard.periods import MAVSDK_POLL_S as POLL_S
-from onboard.vehicle.base import GeoPoint, Telemetry, Vehicle, VehicleError, VehicleLinkLost
-from onboard.vehicle.mavsdk_monitor import FaultMonitor, VehicleWatchdogExpired
+from onboard.vehicle.base import (
+    GeoPoint,
+    Telemetry,
+    Vehicle,
+    VehicleError,
+    VehicleLinkLost,
+    VehicleWatchdogExpired,
+)
+from onboard.vehicle.mavsdk_monitor import FaultMonitor
 from onboard.vehicle.mavsdk_offboard import OffboardSetpoints, check_offboard_inputs
 from onboard.vehicle.mavsdk_process import route_mavsdk_log, size_default_executor
 from onboard.vehicle.mavsdk_telemetry import TelemetryStreams
 from onboard.vehicle.mavsdk_watchdog import WATCHDOG_ACTIONS, StallWatchdog
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 GOTO_METHODS = ("goto_location", "offboard")
 HEARTBEAT_PERIOD_S = 1.0  # PX4 sends HEARTBEAT (and with it the mode) at 1 Hz
 # PX4 validates the inclusion fence once it sets home at arming (recorded: its STATUSTEXT ~0.6 s
@@ -98,6 +109,15 @@ class MavsdkVehicleConfig:
 
 
 class MavsdkVehicle(Vehicle):
+    # MAVSDK plugins, made by connect(): asyncio ones for the loop, synchronous ones for the watchdog thread
+    _action: ActionAsync
+    _telemetry: TelemetryAsync
+    _offboard: OffboardAsync
+    _geofence: GeofenceAsync
+    _wd_action: Action
+    _wd_offboard: Offboard
+    _wd_telemetry: TelemetrySync
+
     def __init__(self, config: MavsdkVehicleConfig | None = None, clock: Clock | None = None,
                  wall: Clock | None = None) -> None:  # fmt: skip
         """`clock`: the mission's (telemetry stamps); `wall`: MAVLink's time base - the adapter's
@@ -110,9 +130,9 @@ class MavsdkVehicle(Vehicle):
         self._monitor = FaultMonitor(self._streams, c.link_timeout_s, c.mode_grace_s, c.link_settle_s,
                                      self._on_fault)  # fmt: skip
         self._mavsdk: Mavsdk | None = None
-        self._system = None
-        self._plugins: list = []
-        self._tasks: list[asyncio.Task] = []
+        self._system: Any = None
+        self._plugins: list[Any] = []
+        self._tasks: list[asyncio.Task[None]] = []
         self._offboard_sp: OffboardSetpoints | None = None
         self._reposition_active = False
         self._mission_alt_m: float | None = None
@@ -121,7 +141,7 @@ class MavsdkVehicle(Vehicle):
         self._arm_text_mark = 0
         # Other users of this MAVSDK link (the ground-station reports, mavsdk_gcs.py): attach(system)
         # once connected, `await detach()` before the link closes.
-        self.companions: list = []
+        self.companions: list[Any] = []
 
     # ----- lifecycle -----
     async def connect(self) -> None:
@@ -270,7 +290,7 @@ class MavsdkVehicle(Vehicle):
             self._watchdog.feed()
 
     # ----- commands -----
-    async def _call(self, what: str, make_coro):
+    async def _call(self, what: str, make_coro: Callable[[], Awaitable[T]]) -> T:
         try:
             return await asyncio.wait_for(make_coro(), self.config.action_timeout_s)
         except asyncio.TimeoutError:
@@ -282,7 +302,7 @@ class MavsdkVehicle(Vehicle):
                 raise VehicleLinkLost(f"{what} failed: link to the vehicle lost ({reason})") from exc
             raise VehicleError(f"{what} refused by the vehicle: {reason}{self._streams.last_text()}") from exc
 
-    async def _quiet(self, coro) -> None:
+    async def _quiet(self, coro: Awaitable[Any]) -> None:
         try:
             await asyncio.wait_for(coro, self.config.action_timeout_s)
         except (MavsdkError, asyncio.TimeoutError) as exc:
@@ -297,7 +317,7 @@ class MavsdkVehicle(Vehicle):
                                    f"{self._streams.last_text()}")  # fmt: skip
             await self._wall.sleep(POLL_S)
 
-    async def _wait_until(self, cond, timeout_s: float, what: str) -> None:
+    async def _wait_until(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
         deadline = self._wall.now() + timeout_s
         while not cond():
             self._guard()
@@ -363,6 +383,7 @@ class MavsdkVehicle(Vehicle):
         rel_alt = self._target_alt(target)
         if self.config.goto_method == "offboard":
             pos, ned = check_offboard_inputs(self._telem.position, self._streams.ned)
+            assert self._offboard_sp is not None  # made by connect(), like the plugins
             await self._offboard_sp.fly_to(pos, ned, target, rel_alt, speed_m_s, self._telem.attitude_rpy_deg[2],
                                            before_start=lambda: self._monitor.expect({"OFFBOARD"}))  # fmt: skip
             return
