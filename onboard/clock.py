@@ -78,30 +78,34 @@ class Ticker:
             await tick.wait()
 
     Deadlines are fixed (start + k * period), so the work's own duration does not stretch the
-    period. A tick that starts late counts as lagged; more than a period late, the schedule restarts
-    from now instead of catching up with a burst of ticks.
+    period. A tick that finds its deadline passed (the loop was blocked, or another task moved a
+    simulated clock past it) counts as lagged and the schedule restarts from now, a full period on:
+    no burst of catch-up ticks (a sample or a feed repeated at once says nothing new).
     """
 
     def __init__(self, period_s: float, clock: Clock) -> None:
         if not period_s > 0:
             raise ValueError(f"period must be > 0 s, got {period_s}")
         self.period_s, self.clock = period_s, clock
-        self._next = clock.now() + period_s
+        self._next = clock.now() + period_s  # the deadline the next wait() sleeps to
         self.ticks = 0
         self.lagged = 0  # ticks that found their deadline already passed
         self.max_lag_s = 0.0
 
     def remaining(self) -> float:
-        """Advance to the next deadline; the clock seconds left until the current one (< 0: late)."""
+        """Clock seconds to sleep for this tick (and move on to the next deadline)."""
         now = self.clock.now()
         left = self._next - now
         self.ticks += 1
         if left < 0:
             self.lagged += 1
             self.max_lag_s = max(self.max_lag_s, -left)
-        self._next = now + self.period_s if left < -self.period_s else self._next + self.period_s
+            left = self.period_s
+            self._next = now + 2 * self.period_s
+        else:
+            self._next += self.period_s
         return left
 
     async def wait(self) -> None:
-        """Sleep until the next deadline (one event-loop turn if it has passed)."""
-        await self.clock.sleep(max(0.0, self.remaining()))
+        """Sleep until the next deadline."""
+        await self.clock.sleep(self.remaining())

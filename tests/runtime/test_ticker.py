@@ -22,16 +22,18 @@ def test_work_time_does_not_stretch_the_period():
     assert clock.now() == pytest.approx(2.0) and tick.ticks == 4 and tick.lagged == 0
 
 
-def test_a_late_tick_is_counted_and_a_very_late_one_restarts_the_schedule():
+def test_a_late_tick_is_counted_and_the_schedule_restarts_from_it():
     clock = FakeClock(start=0.0)
     tick = Ticker(0.5, clock)
-    clock.advance(0.7)  # 0.2 s late: the next deadline stays on the grid (1.0)
-    assert tick.remaining() == pytest.approx(-0.2)
-    assert tick.remaining() == pytest.approx(0.3)
-    clock.advance(2.3)  # deadline 1.5, now 3.0 (a stalled loop): no burst of three quick ticks ...
-    assert tick.remaining() == pytest.approx(-1.5)
-    assert tick.remaining() == pytest.approx(0.5)  # ... the schedule restarts from now
-    assert tick.lagged == 2 and tick.max_lag_s == pytest.approx(1.5) and tick.ticks == 4
+    clock.advance(0.7)  # the deadline (0.5) passed 0.2 s ago: no catch-up, a full period from now
+    assert tick.remaining() == pytest.approx(0.5)
+    clock.advance(0.5 + 0.1)  # slept, then worked 0.1 s
+    assert tick.remaining() == pytest.approx(0.4)  # on the new grid: 1.2, 1.7, ...
+    clock.advance(0.4 + 3.0)  # a 3 s stall
+    assert tick.remaining() == pytest.approx(0.5)
+    assert (
+        tick.lagged == 2 and tick.max_lag_s == pytest.approx(2.5) and tick.ticks == 3
+    )  # due at 2.2, ran at 4.7
 
 
 def test_wait_sleeps_on_the_given_clock():
