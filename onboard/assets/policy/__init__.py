@@ -1,0 +1,1 @@
+"""The shipped RL attention policy (policy.onnx; MODEL_CARD.md)."""
