@@ -84,3 +84,15 @@ def test_quirk_first_map_and_late_updates(tiny_policy):
     np.testing.assert_allclose(quirky._map, m)  # one decision late
     quirky.next_cell(st)
     np.testing.assert_allclose(quirky._map, new)
+
+
+def test_shipped_policy_flies():
+    from onboard.planners.rl import default_policy_path
+
+    path = default_policy_path()
+    assert path.is_file() and path.stat().st_size < 10_000_000  # the embedded default: a few MB
+    m = np.zeros((24, 24))
+    m[20:, 20:] = 1.0  # all the value in the far corner
+    st = _fly(make_planner("rl"), m, (0, 0), 12)
+    assert len(set(st.trajectory)) == 13  # no revisits on the way
+    assert st.trajectory[-1][0] + st.trajectory[-1][1] >= 12  # heads towards the value
