@@ -50,7 +50,8 @@ class Normalization(nn.Module):
         self.normalizer = nn.LayerNorm(dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.normalizer(x)
+        out: torch.Tensor = self.normalizer(x)
+        return out
 
 
 class MultiHeadAttention(nn.Module):
@@ -93,7 +94,7 @@ class MultiHeadAttention(nn.Module):
         V = nn.functional.pad(self._proj(x, self.w_value).reshape(b, n, n, self.dim), (0, 0, 1, 1, 1, 1))
 
         def shifted(t: torch.Tensor, dr: int, dc: int) -> torch.Tensor:
-            return t[:, 1 + dc : 1 + dc + n, 1 + dr : 1 + dr + n].unflatten(-1, (self.heads, self.head_dim))
+            return t[:, 1 + dc : 1 + dc + n, 1 + dr : 1 + dr + n].reshape(grid)
 
         U = torch.stack(
             [(Q * shifted(K, dr, dc)).sum(-1) for dr, dc in SLOT_MOVES], dim=-1
@@ -118,7 +119,8 @@ class EncoderLayer(nn.Module):
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         h = x + self.multiHeadAttention.local(self.normalization1(x), valid)
-        return h + self.feedForward(self.normalization2(h))
+        out: torch.Tensor = h + self.feedForward(self.normalization2(h))
+        return out
 
 
 class DecoderLayer(nn.Module):
@@ -131,7 +133,8 @@ class DecoderLayer(nn.Module):
 
     def forward(self, tgt: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         h = tgt + self.multiHeadAttention.dense(self.normalization1(tgt), self.normalization1(memory))
-        return h + self.feedForward(self.normalization2(h))
+        out: torch.Tensor = h + self.feedForward(self.normalization2(h))
+        return out
 
 
 class Encoder(nn.Module):
@@ -179,7 +182,7 @@ class PolicyNet(nn.Module):
         self.n = n
 
     def encode(self, nodes: torch.Tensor) -> torch.Tensor:
-        h = self.initial_embedding(nodes)
+        h: torch.Tensor = self.initial_embedding(nodes)
         for layer in self.encoder.layers:
             h = layer(h, self.nbr_valid)
         return h
