@@ -29,6 +29,7 @@ from onboard.errors import UserError
 
 ARCHS = {"vit-l-14-336": "CLIP ViT-L/14 @ 336, 512-d projection (the Search-TTA satellite encoder)"}
 SCOPES = ("head", "last-k", "mlp", "full")  # onboard/vision/tta.py SCOPES (tests check they agree)
+INT8_PARITY_MIN_COSINE = 0.999  # the int8 trunk is the default where its patches keep this cosine to fp32
 BUDGET_SOURCES = {  # budget key -> (JSON key of the measured figure, kind of limit)
     "first_map_s": ("first_map_s", "max"),
     "tta_update_s": ("tta_update_s", "max"),
@@ -92,7 +93,7 @@ def _budget_checks(result: dict, budgets: dict[str, float], scope: str) -> dict:
     return checks
 
 
-def planner_latencies(score_map, n: int, steps: int) -> dict[str, dict[str, float]]:
+def planner_latencies(score_map, n: int, steps: int) -> dict[str, dict]:
     """Median and p95 decision time of every registered planner, flying `steps` moves over the map
     (the runtime calls next_cell once per move, in its planner thread)."""
     from onboard.core.episode import EpisodeState
@@ -107,10 +108,10 @@ def planner_latencies(score_map, n: int, steps: int) -> dict[str, dict[str, floa
             state = EpisodeState(targets=np.zeros((0, 2)), start=start, budget=10**6, n=n,
                                  connectivity=planner.connectivity)  # fmt: skip
             planner.reset(state, score_map, seed=0)
-        except (OSError, UserError) as exc:  # e.g. a learned planner whose policy file is not installed
-            out[name] = {"unavailable": str(exc).splitlines()[0]}
+            runs = time_median(lambda p=planner, st=state: st.step(p.next_cell(st)), steps).runs_s
+        except Exception as exc:  # noqa: BLE001 - e.g. a learned planner without its policy, or for another grid
+            out[name] = {"unavailable": (str(exc).splitlines() or [type(exc).__name__])[0]}
             continue
-        runs = time_median(lambda p=planner, st=state: st.step(p.next_cell(st)), steps).runs_s
         out[name] = {"median_s": float(np.median(runs)), "p95_s": float(np.percentile(runs, 95)),
                      "decisions": len(runs)}  # fmt: skip
     return out
@@ -483,6 +484,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
         if "int8" in tp and "fp32" in tp:
             result["int8_trunk_speedup_vs_fp32"] = tp["fp32"]["median_s"] / tp["int8"]["median_s"]
             result["int8_patch_cosine_min"] = tp["int8"]["patch_cosine_vs_fp32_min"]
+            result["int8_parity_holds"] = result["int8_patch_cosine_min"] >= INT8_PARITY_MIN_COSINE
     if tmp is not None:
         tmp.cleanup()
     result["machine"]["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]

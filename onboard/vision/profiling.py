@@ -62,7 +62,19 @@ def time_median(fn: Callable[[], object], repeats: int = 5, warmup: int = 0) -> 
 
 
 def peak_rss_mb() -> float:
-    """Peak resident set size of this process so far (MiB; ru_maxrss is KiB on Linux, bytes on macOS)."""
+    """Peak resident set size of this process so far, MiB.
+
+    Linux: VmHWM of /proc/self/status, the high-water mark of this process's own address space.
+    Not ru_maxrss there: a child started by fork + exec inherits its parent's peak in it (the
+    kernel keeps the pre-exec address space's high-water mark), so a fresh process measuring its
+    own memory would report the parent's. Elsewhere ru_maxrss (KiB; bytes on macOS)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except OSError:
+        pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
 

@@ -41,7 +41,7 @@ from onboard.core.sppp import (
     sppp_loss,
 )
 from onboard.errors import UserError
-from onboard.vision.vit import ClipVisionTransformer, _run_head
+from onboard.vision.vit import ClipEncoderLayer, ClipVisionHead, ClipVisionTransformer, _run_head
 
 SCOPES = ("head", "last-k", "mlp", "full")
 # Multipliers of the reference schedule (1e-6 -> 1e-5) belong to the model: the reference value
@@ -103,6 +103,7 @@ class TTAEngine:
         self.query = torch.from_numpy(q / np.linalg.norm(q))
         self.regions = regions if regions is not None else select_regions(encoder.patch_embeddings(), seed)
         self.last_loss: float | None = None
+        self._deltas: tuple[torch.Tensor, ...] | None = None  # scope mlp, bf16: the big weights' step
         self.last_scores: ScoreMap | None = None
         self._build(encoder, scope, last_k, full_model, pixels)
         self._base = [p.detach().clone() for p in self.params]
@@ -148,7 +149,7 @@ class TTAEngine:
             self._forward = lambda idx: _run_head(config, layers, proj, cached, idx)[0]
         self.model = head
 
-    def _build_mlp(self, head, tokens: torch.Tensor, layers: list) -> None:
+    def _build_mlp(self, head: ClipVisionHead, tokens: torch.Tensor, layers: list[ClipEncoderLayer]) -> None:
         """Scope `mlp`: cache the last block's pre-MLP residual stream, adapt LN2 + MLP + projection.
 
         Also cached, at the base weights: LN2's normalised rows and the MLP's activations, so a
@@ -172,6 +173,9 @@ class TTAEngine:
         pre_mlp = rows.clone()
         self._cache = {"normed": normed.clone(), "a0": a0.clone(), "z0": z0.clone(), "u0": u0.clone(),
                        "y0": y0.clone()}  # fmt: skip
+        if self.precision == "bf16":  # the base weights of the two big matmuls, for _map_bf16
+            self._cache.update(w1_bf16=mlp.fc1.weight.detach().to(torch.bfloat16),
+                               w2_bf16=mlp.fc2.weight.detach().to(torch.bfloat16))  # fmt: skip
         self._mlp_modules = (ln2, mlp, proj)
         self.params = [*ln2.parameters(), *mlp.parameters(), *proj.parameters()]
         for p in self.params:
@@ -186,26 +190,29 @@ class TTAEngine:
         self.model = head
 
     def _map_bf16(self) -> torch.Tensor:
-        """New-map embeddings of every patch, scope mlp, with bf16 matmuls on the weights' change only.
+        """New-map embeddings of every patch, scope mlp, with bf16 matmuls on small terms only.
 
-        With base weights W0 and activations a0 = LN2_0(r), z0 = a0 W1_0^T + b1_0 (cached), the
-        adapted pre-activation is exactly z = z0 + [a - a0 | a0] [W1 | W1 - W1_0]^T + (b1 - b1_0),
-        and fc2 likewise around u0 = act(z0). Only the bracketed terms - small beside z0 - are
-        rounded to bf16, so the adaptation (weights moved by ~lr) survives, which a bf16 copy of
+        With base weights W0 and activations a0 = LN2_0(r), z0 = a0 W1_0^T + b1_0 (cached in fp32),
+        the adapted pre-activation is exactly z = z0 + (a - a0) W1_0^T + a dW1^T + (b1 - b1_0),
+        dW1 = W1 - W1_0 (the Adam step), and fc2 likewise around u0 = act(z0). Only the two
+        products - small beside z0 - are rounded to bf16 (W1_0 in bf16 is cached once, dW1 kept
+        from the step), so the adaptation (weights moved by ~lr) survives, which a bf16 copy of
         the adapted weights (8 significant bits, ~4e-3 relative) would round away. Projection fp32."""
         ln2, mlp, proj = self._mlp_modules
         c = self._cache
-        w0 = dict(zip(("g", "b", "w1", "b1", "w2", "b2"), self._base[:6], strict=True))
+        if self._deltas is None:  # no step kept (e.g. the base map): the change from the base weights
+            pairs = zip(self.params[2:5:2], self._base[2:5:2], strict=True)  # fc1.weight, fc2.weight
+            self._deltas = tuple((p - b).to(torch.bfloat16) for p, b in pairs)
+        d1, d2 = self._deltas
+        bf16 = torch.bfloat16
 
-        def delta_matmul(act: torch.Tensor, act0: torch.Tensor, weight: torch.Tensor, weight0: torch.Tensor):
-            lhs = torch.cat((act - act0, act0), dim=1).to(torch.bfloat16)
-            rhs = torch.cat((weight, weight - weight0), dim=1).to(torch.bfloat16)
-            return (lhs @ rhs.T).float()
+        def small(act: torch.Tensor, act0: torch.Tensor, w0: torch.Tensor, dw: torch.Tensor) -> torch.Tensor:
+            return ((act - act0).to(bf16) @ w0.T + act.to(bf16) @ dw.T).float()
 
         a = c["normed"] * ln2.weight + ln2.bias
-        z = c["z0"] + delta_matmul(a, c["a0"], mlp.fc1.weight, w0["w1"]) + (mlp.fc1.bias - w0["b1"])
+        z = c["z0"] + small(a, c["a0"], c["w1_bf16"], d1) + (mlp.fc1.bias - self._base[3])
         u = mlp.act(z)
-        y = c["y0"] + delta_matmul(u, c["u0"], mlp.fc2.weight, w0["w2"]) + (mlp.fc2.bias - w0["b2"])
+        y = c["y0"] + small(u, c["u0"], c["w2_bf16"], d2) + (mlp.fc2.bias - self._base[5])
         return F.normalize(proj(self.pre_mlp + y), dim=-1)
 
     def map_scores(self) -> torch.Tensor:
@@ -216,6 +223,7 @@ class TTAEngine:
             return self.scores()
 
     def _reset(self) -> None:
+        self._deltas = None
         with torch.no_grad():
             for p, base in zip(self.params, self._base, strict=True):
                 p.copy_(base)
@@ -240,7 +248,11 @@ class TTAEngine:
             for param in self.params:
                 param.grad = None
             loss.backward()
-            first_adam_step(self.params, lr)
+            steps = first_adam_step(self.params, lr)
+            if self.precision == "bf16":  # the two big weights' change, for the bf16 map
+                self._deltas = tuple(st.to(torch.bfloat16) for st in steps[2:5:2] if st is not None)
+                if len(self._deltas) != 2:
+                    self._deltas = None
         else:
             # fused=True: the same Adam maths in one kernel per tensor (~4x faster step on CPU, ViT-L head).
             optimiser = torch.optim.Adam(self.params, lr=lr, fused=True)
@@ -253,16 +265,26 @@ class TTAEngine:
         return self.last_scores.planner
 
 
-def first_adam_step(params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8) -> None:
+def first_adam_step(
+    params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8
+) -> list[torch.Tensor | None]:
     """torch.optim.Adam's first step from a fresh state (default betas), in closed form, in place.
 
     At step 1, m = (1 - b1) g and v = (1 - b2) g^2, and the bias corrections divide them back out:
     p <- p - lr * g / (|g| + eps). No optimiser state is allocated (for ViT-L's LN2 + MLP +
     projection, 9 M parameters, two zero-filled 36 MB moment buffers per update are saved).
-    Equal to torch's step to rounding (tests/vision/test_tta_mlp.py). Clears the gradients."""
+    Equal to torch's step to rounding (tests/vision/test_tta_mlp.py). Clears the gradients and
+    returns each parameter's step (None where it had no gradient)."""
+    steps: list[torch.Tensor | None] = []
     with torch.no_grad():
         for p in params:
             g = p.grad
-            if g is not None:
-                p.addcdiv_(g, g.abs().add_(eps), value=-lr)
-                p.grad = None
+            if g is None:
+                steps.append(None)
+                continue
+            step = g.abs().add_(eps)
+            torch.div(g, step, out=step).mul_(-lr)
+            p.add_(step)
+            p.grad = None
+            steps.append(step)
+    return steps

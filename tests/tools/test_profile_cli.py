@@ -82,6 +82,7 @@ def test_profile_bundle_compares_trunk_precisions(tmp_path):
     assert out["source"]["trunk"] == "onnxruntime CPUExecutionProvider int8"
     assert set(out["trunk_precisions"]) == {"fp32", "int8"} == set(out["first_map_by_precision"])
     assert -1 <= out["int8_patch_cosine_min"] <= 1 and out["int8_trunk_speedup_vs_fp32"] > 0
+    assert out["int8_parity_holds"] == (out["int8_patch_cosine_min"] >= 0.999)
     probe = out["runtime_path"]  # the mission's memory, measured in a fresh process
     assert out["peak_rss_mb"] == probe["peak_rss_mb"] >= probe["peak_rss_mb_after_first_map"] > 0
     assert probe["precision"] == "int8" and probe["scope"] == out["profile_tta_scope"]
