@@ -96,7 +96,7 @@ class TTAConfig:
     # None: from the device profile (real seconds)
     deadline_s: float | None = field(default=None, metadata=POSITIVE)
     on_positive: bool = True
-    # onboard (robust, held-out acceptance) | reference (the paper's step)
+    # onboard (robust: habitat offsets, accepted only if they explain the data better) | reference (the paper's step)
     mode: str = field(default=DEFAULT_TTA_MODE, metadata=rule(choices=TTA_MODES))
 
 

@@ -79,7 +79,7 @@ def register(sub) -> None:
         "--tta-mode",
         default=DEFAULT_TTA_MODE,
         choices=TTA_MODES,
-        help="onboard: the robust default (held-out acceptance, docs/tta.md); reference: the paper's "
+        help="onboard: the robust default (habitat offsets, acceptance margin; docs/tta.md); reference: the paper's "
         "procedure (one Adam step from the base weights, scope full by default)",
     )
     p.add_argument(

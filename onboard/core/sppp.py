@@ -14,8 +14,8 @@ false-positive floor in score units. What is left is the scale-free SPPP log-lik
     ll = sum_i c_i log(p_i + phi) - C log sum_i (p_i + phi),   C = sum_i c_i
 
 (the detections' distribution over the visited samples; no detections, no information). It is
-fitted in a low-dimensional read-out correction (see `fit_readout`) and compared on held-out
-samples (`heldout_mask`).
+fitted in a low-dimensional correction of the query's logits (`fit_readout`; the onboard engine,
+onboard/vision/tta_onboard.py, uses one offset per habitat cluster).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ LOG_EPS = 1e-6
 LR_START, LR_END, LR_STEPS = 1e-6, 1e-5, 576
 TRIGGER_PERIOD = 20
 # How an update adapts (onboard/vision/tta.py): "reference" = the procedure above, exactly;
-# "onboard" = the robust default (scale-free likelihood, read-out fit, held-out acceptance).
+# "onboard" = the robust default (scale-free likelihood, habitat offsets fitted by Newton, acceptance margin).
 TTA_MODES = ("onboard", "reference")
 DEFAULT_TTA_MODE = "onboard"
 
@@ -172,19 +172,3 @@ def fit_readout(
             break
         beta, value, grad, hess = trial, v_new, g_new, h_new
     return beta, start - value
-
-
-def principal_basis(embeddings: np.ndarray, rank: int) -> np.ndarray:
-    """(D, rank) top principal directions of a tile's patch embeddings (centred): the directions
-    along which its land covers differ, so a read-out correction there re-weights what the tile
-    shows instead of fitting noise."""
-    x = np.asarray(embeddings, dtype=np.float64)
-    _, _, vt = np.linalg.svd(x - x.mean(0), full_matrices=False)
-    return vt[: min(rank, vt.shape[0])].T.copy()
-
-
-def heldout_mask(sample_patches: np.ndarray, every: int) -> np.ndarray:
-    """Held-out samples: every `every`-th distinct patch in first-visit order (all its visits)."""
-    order = list(dict.fromkeys(int(i) for i in sample_patches))
-    held = set(order[every - 1 :: every])
-    return np.array([int(i) in held for i in sample_patches], dtype=bool)

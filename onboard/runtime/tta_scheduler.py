@@ -3,7 +3,7 @@
 Every `period_steps` steps, or after a step that found a target, the scheduler submits an update
 with all measurements so far to a single worker thread. The planner keeps the last corrected map
 until a new one has arrived in time and passed the guard. An update may also return None: the
-onboard TTA mode rejected it (it did not explain held-out observations better); that is logged
+onboard TTA mode rejected it (it did not explain the observations better by its margin); that is logged
 as `tta_rejected`, is not a fallback, and the last map stays. An update that misses the deadline
 (real seconds, measured from submission), raises, or fails the guard is dropped and logged, and
 the last corrected map stays in use. Only one update runs at a time: a trigger while one is

@@ -4,9 +4,9 @@
     planner_map = engine.update(samples, step)             # None: rejected, keep the current map
 
 `onboard` (OnboardTTA): the scale-free SPPP likelihood (onboard/core/sppp.py) fitted by damped
-Newton in a low-rank correction of the encoder's read-out, a Gaussian trust region around the
-query, the detector's false-positive floor, and acceptance only when the fit explains held-out
-visited samples better than the current map. The bench (onboard/bench/synth_suite.py) and the
+Newton in one logit offset per habitat cluster of the tile (k-means of the patch embeddings), a
+Gaussian trust region around the query, the detector's false-positive floor, and acceptance only
+when the fit explains the observations better than the query's map by a margin. The bench (onboard/bench/synth_suite.py) and the
 flight (onboard/runtime/assemble.py build_tta) both build their engines with make_engine.
 """
 
@@ -17,16 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from onboard.core.regions import Regions
+from onboard.core.regions import Regions, kmeans
 from onboard.core.scoremap import ScoreMap, to_grid
 from onboard.core.sppp import (
     DEFAULT_TTA_MODE,
     LOG_EPS,
     TTA_MODES,
     fit_readout,
-    heldout_mask,
-    principal_basis,
-    profile_log_likelihood,
     sample_indices,
     visit_table,
 )
@@ -35,10 +32,10 @@ from onboard.vision.tta import TTAEngine
 from onboard.vision.vit import ClipVisionTransformer
 
 # -- onboard mode --------------------------------------------------------------------------------
-# Constants chosen on the tuning seeds (docs/tta.md "Protocol"); never on the test seeds.
-READOUT_RANK = 8  # principal directions of the tile's patch embeddings the read-out may move in
-PRIOR_PRECISION = 10.0  # Gaussian trust region around the query read-out (larger: smaller moves)
-HOLDOUT_EVERY = 3  # every 3rd distinct visited cell is held out for the acceptance test
+# Constants chosen on the tuning seeds 101-102 (docs/tta.md "Protocol"); never on the test seeds.
+HABITAT_REGIONS = 8  # k-means clusters of the tile's patch embeddings, each with its own logit offset
+PRIOR_PRECISION = 0.3  # Gaussian prior on the offsets: sd 1.8 logits (the trust region around the query)
+MIN_GAIN_NATS = 1.0  # accept an update only if it explains the samples this much better than the query
 NEWTON_ITERATIONS = 20
 
 
@@ -46,21 +43,23 @@ NEWTON_ITERATIONS = 20
 class UpdateRecord:
     step: int
     accepted: bool
-    reason: str  # accepted | no_detections | heldout_not_better
-    gain: float | None = None  # penalised log-likelihood gain of the fit on all samples
-    heldout_gain: float | None = None  # held-out log-likelihood of the fit minus the current map's
+    reason: str  # accepted | no_detections | not_better
+    gain: float | None = None  # penalised log-likelihood gain of the fit over the query (nats)
 
 
 class OnboardTTA:
     """The robust onboard mode (module docstring; docs/tta.md "The onboard mode").
 
-    The patch embeddings x_j and the query q stay fixed; the read-out becomes
-    w = q + U beta with U the tile's top principal directions, so patch scores are
-    p_j = sigmoid(s x_j . w). beta is the MAP estimate under the scale-free SPPP likelihood
-    of the samples and a Gaussian prior of precision `precision` (the trust region), found by
-    damped Newton. Every update restarts from beta = 0 (the query), as the reference restarts
-    from the base weights. Acceptance: the same fit on the samples without the held-out cells
-    must give the held-out cells a higher scale-free likelihood than the current map does.
+    The tile's patch embeddings are clustered once (k-means, k = `regions`: its land covers as
+    the encoder sees them). Patch scores become p_j = sigmoid(z0_j + beta_r(j)): the query's
+    logits plus one offset per cluster, so a detection in a habitat the query missed raises that
+    habitat everywhere on the tile, and empty visits lower theirs. beta is the MAP estimate under
+    the scale-free SPPP likelihood of all samples and a Gaussian prior of precision `precision`,
+    found by damped Newton (the step size from the curvature; no learning rate). Every update
+    restarts from beta = 0 (the query), as the reference restarts from the base weights.
+    Acceptance: the fit must raise the penalised log-likelihood by at least `min_gain` nats over
+    the query's map, else the update is rejected (None) and the current map stays. Cost: one
+    k-means per tile (construction), then milliseconds per update.
     """
 
     mode = "onboard"
@@ -69,28 +68,31 @@ class OnboardTTA:
         self,
         encoder,
         query: np.ndarray,
-        rank: int = READOUT_RANK,
+        regions: int = HABITAT_REGIONS,
         precision: float = PRIOR_PRECISION,
-        holdout_every: int = HOLDOUT_EVERY,
+        min_gain: float = MIN_GAIN_NATS,
         fp_per_step: float = 0.0,
         floor: float = LOG_EPS,
+        seed: int = 0,
     ) -> None:
         q = np.asarray(query, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(q)) or np.linalg.norm(q) == 0:
             raise UserError("TTA query embedding must be finite and non-zero")
-        if rank < 1 or not precision > 0 or holdout_every < 0 or fp_per_step < 0:
-            raise UserError(
-                "onboard TTA needs rank >= 1, precision > 0, holdout_every >= 0, fp_per_step >= 0"
-            )
+        if regions < 1 or not precision > 0 or min_gain < 0 or fp_per_step < 0:
+            raise UserError("onboard TTA needs regions >= 1, precision > 0, min_gain >= 0, fp_per_step >= 0")
         x = np.asarray(encoder.patch_embeddings(), dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != q.size or not np.all(np.isfinite(x)):
+            raise UserError(f"TTA needs finite patch embeddings of width {q.size}, got shape {x.shape}")
         x = x / np.linalg.norm(x, axis=1, keepdims=True)
-        scale = float(encoder.logit_scale)
         self.grid = int(encoder.grid)
-        self.z0 = scale * (x @ (q / np.linalg.norm(q)))
-        self.basis = scale * (x @ principal_basis(x, rank))
-        self.precision, self.holdout_every = float(precision), int(holdout_every)
+        self.z0 = float(encoder.logit_scale) * (x @ (q / np.linalg.norm(q)))
+        k = min(int(regions), len(x))
+        labels, _ = kmeans(x, k, seed=seed)
+        self.labels = labels
+        self.basis = np.eye(k)[labels]  # (patches, k) one-hot cluster membership
+        self.precision, self.min_gain = float(precision), float(min_gain)
         self.fp_per_step, self.floor = float(fp_per_step), float(floor)
-        self.beta = np.zeros(self.basis.shape[1])  # the current map's correction (0: the prior)
+        self.beta = np.zeros(k)  # the current map's offsets (0: the query's map)
         self.history: list[UpdateRecord] = []
         self.last_scores: ScoreMap | None = None
 
@@ -105,42 +107,27 @@ class OnboardTTA:
         kappa = float(counts.sum()) / float(self.scores(np.zeros_like(self.beta))[idx].sum())
         return max(self.floor, self.fp_per_step / kappa)
 
-    def _fit(self, idx: np.ndarray, counts: np.ndarray, phi: float) -> tuple[np.ndarray, float]:
-        patches, visits, summed = visit_table(idx, counts)
-        return fit_readout(self.z0[patches], self.basis[patches], visits, summed, phi, self.precision,
-                           NEWTON_ITERATIONS)  # fmt: skip
-
-    def _loglik(self, beta: np.ndarray, idx: np.ndarray, counts: np.ndarray, phi: float) -> float:
-        patches, visits, summed = visit_table(idx, counts)
-        return profile_log_likelihood(self.scores(beta)[patches], visits, summed, phi)
-
     def update(self, samples: Sequence, step: int) -> np.ndarray | None:
-        """A new planner map if the fit explains the held-out samples better, else None."""
+        """A new planner map if the fit explains the samples better by min_gain nats, else None."""
         idx, counts = sample_indices(samples, self.grid)
         if idx.size == 0:
             raise ValueError("TTA update needs at least one sample")
+        if not np.all(np.isfinite(counts)) or np.any(counts < 0):
+            raise ValueError("TTA sample counts must be finite and >= 0")
         if not counts.sum() > 0:
             return self._reject(step, "no_detections")
-        phi = self._phi(idx, counts)
-        held_gain = None
-        if self.holdout_every:
-            held = heldout_mask(idx, self.holdout_every)
-            if not counts[held].sum() > 0 or not counts[~held].sum() > 0:
-                return self._reject(step, "no_heldout_detections")
-            trial, _ = self._fit(idx[~held], counts[~held], phi)
-            held_gain = self._loglik(trial, idx[held], counts[held], phi) - self._loglik(
-                self.beta, idx[held], counts[held], phi
-            )
-            if not held_gain > 0:
-                return self._reject(step, "heldout_not_better", held_gain)
-        beta, gain = self._fit(idx, counts, phi)
+        patches, visits, summed = visit_table(idx, counts)
+        beta, gain = fit_readout(self.z0[patches], self.basis[patches], visits, summed, self._phi(idx, counts),
+                                 self.precision, NEWTON_ITERATIONS)  # fmt: skip
+        if not gain >= self.min_gain:
+            return self._reject(step, "not_better", gain)
         self.beta = beta
-        self.history.append(UpdateRecord(step, True, "accepted", gain, held_gain))
+        self.history.append(UpdateRecord(step, True, "accepted", gain))
         self.last_scores = ScoreMap.from_probabilities(to_grid(self.scores(beta), self.grid))
         return self.last_scores.planner
 
-    def _reject(self, step: int, reason: str, held_gain: float | None = None) -> None:
-        self.history.append(UpdateRecord(step, False, reason, None, held_gain))
+    def _reject(self, step: int, reason: str, gain: float | None = None) -> None:
+        self.history.append(UpdateRecord(step, False, reason, gain))
         return None
 
 

@@ -46,8 +46,6 @@ def test_sample_indices_validation():
 # -- onboard mode maths -----------------------------------------------------------------------------
 from onboard.core.sppp import (  # noqa: E402
     fit_readout,
-    heldout_mask,
-    principal_basis,
     profile_log_likelihood,
     readout_objective,
     tta_samples,
@@ -115,13 +113,3 @@ def test_fit_readout_descends_to_a_stationary_point_and_stays_put_without_detect
     assert np.linalg.norm(tight) < np.linalg.norm(beta)
     zero, gain0 = fit_readout(z0, basis, visits, np.zeros_like(counts), 1e-6, 1.0)
     assert np.allclose(zero, 0.0) and gain0 == 0.0
-
-
-def test_principal_basis_and_heldout_mask():
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(50, 6)) * np.array([5.0, 3.0, 1.0, 0.1, 0.1, 0.1])
-    u = principal_basis(x, 2)
-    assert u.shape == (6, 2) and np.allclose(u.T @ u, np.eye(2), atol=1e-9)
-    assert np.allclose(np.abs(u[:2]), np.eye(2), atol=0.1)  # the two widest axes
-    mask = heldout_mask(np.array([4, 7, 4, 9, 2, 7, 8]), 2)  # distinct in order: 4 7 9 2 8 -> hold 7, 2
-    assert mask.tolist() == [False, True, False, False, True, True, False]
