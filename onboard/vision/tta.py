@@ -51,7 +51,9 @@ SCOPES = ("head", "last-k", "mlp", "full")
 # (docs/tta.md): one Adam step moves every weight by about lr, so a small model adapted in one
 # block needs a larger step to change its map measurably.
 REFERENCE_LR_SCALE = 1.0
-COMPACT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "full": 100.0}
+# mlp: 1000, chosen on tuning world seed 100 (200 episodes; 350 / 700 / 1000 / 1500 tried: the largest
+# found-% gain whose last map is not farther from the ground truth than the first; docs/tta.md).
+COMPACT_LR_SCALE = {"head": 700.0, "last-k": 700.0, "mlp": 1000.0, "full": 100.0}
 LR_SCALE_KEY = "tta_lr_scale"
 # Precision of the mlp scope's map regeneration (the loss pass, gradients and step are always fp32;
 # other scopes always fp32). bf16: only the adapted weights' change is multiplied in bf16, around

@@ -95,6 +95,7 @@ extra:
   tta_lr_scale:
     head: 700.0
     last-k: 700.0
+    mlp: 1000.0
     full: 100.0
   full_weights:
     path: full.safetensors
