@@ -200,8 +200,8 @@ def mission_start_latlon(cfg: MissionConfig) -> tuple[float, float]:
 def build_tta(
     encoder, query: np.ndarray, profile: DeviceProfile, mode: str = "onboard", fp_per_step: float = 0.0
 ):
-    """The TTA update function for the scheduler's worker: samples, step -> planner map, or None
-    when the onboard mode rejects its update (the scheduler keeps the last map). The bench builds
+    """The TTA update function for the scheduler's worker: samples, step -> planner map, or
+    Rejected(reason, gain) when the onboard mode rejects its update (the scheduler keeps the map). The bench builds
     its engines with the same make_engine (reference mode: the profile's scope, as `full` needs the
     whole encoder's weights and the tile)."""
     import torch
@@ -210,9 +210,15 @@ def build_tta(
 
     engine = make_engine(encoder, query, mode=mode, scope=profile.tta.scope, fp_per_step=fp_per_step)
 
+    from onboard.runtime.tta_scheduler import Rejected
+
     def update(samples, step):
         torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
-        return engine.update(samples, step)
+        new_map = engine.update(samples, step)
+        if new_map is None:  # the onboard mode rejected it: say why in the event log
+            last = engine.history[-1]
+            return Rejected(last.reason, {"gain_nats": None if last.gain is None else round(last.gain, 3)})
+        return new_map
 
     return update
 

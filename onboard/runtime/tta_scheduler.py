@@ -27,7 +27,16 @@ import numpy as np
 from onboard.core.scoremap import planner_map_problem
 from onboard.core.sppp import Sample, should_trigger
 
-MapUpdate = Callable[[list[Sample], int], "np.ndarray | None"]  # None: rejected, keep the map
+
+@dataclass(frozen=True)
+class Rejected:
+    """What an update returns when its engine rejected it (the last map stays): why, and figures."""
+
+    reason: str
+    detail: dict[str, float | None] = field(default_factory=dict)
+
+
+MapUpdate = Callable[[list[Sample], int], "np.ndarray | Rejected | None"]  # None: rejected, no reason
 Log = Callable[..., None]
 
 
@@ -203,11 +212,13 @@ class TTAScheduler:
             self._fallback(job, "deadline", latency, "result arrived after the deadline")
             return
         result = fut.result()
-        if result is None:  # the engine rejected its own update: not a failure, the last map stays
+        if result is None or isinstance(result, Rejected):  # not a failure: the last map stays
             self.stats.completed += 1
             self.stats.rejected += 1
             self.stats.latencies_s.append(latency)
-            self.log("tta_rejected", job=job.id, step=job.step, latency_s=round(latency, 4))
+            why = result or Rejected("unspecified")
+            self.log("tta_rejected", job=job.id, step=job.step, latency_s=round(latency, 4), reason=why.reason,
+                     **why.detail)  # fmt: skip
             return
         why = planner_map_problem(result, self.n)
         if why is not None:

@@ -135,7 +135,8 @@ def test_run_with_the_live_map_port_in_use_exits_2_before_flying(tmp_path, capsy
     reason="chromium not installed (apt-get install -y chromium; .ci/run installs it)",
 )
 def test_page_in_headless_chromium_updates_as_the_demo_flies(tmp_path):
-    """The bundled demo (compact model, TTA every 8 steps) flies 30 moves on the simulated vehicle
+    """The bundled demo (compact model, reference-mode TTA every 8 steps, which applies every update)
+    flies 30 moves on the simulated vehicle
     while chromium shows the page: it loads before the flight, shows every new step as it comes, the
     TTA maps and the end. The screenshot goes to tmp_path, and to docs/img/live_map.png with
     SEARCHTTA_DOCS_SCREENSHOTS=1."""
@@ -145,7 +146,7 @@ def test_page_in_headless_chromium_updates_as_the_demo_flies(tmp_path):
     from onboard.runtime.outputs import mission_summary
 
     cfg = load_mission(DEMO_MISSION_FILE)
-    cfg = dataclasses.replace(cfg, budget=30, output_dir=tmp_path / "out", tta=dataclasses.replace(cfg.tta, period_steps=8),
+    cfg = dataclasses.replace(cfg, budget=30, output_dir=tmp_path / "out", tta=dataclasses.replace(cfg.tta, period_steps=8, mode="reference"),
                               live_map=LiveMapConfig(enabled=True, port=0))  # fmt: skip
     parts = build_parts(cfg, load_profile(cfg.profile), speedup=20.0)
     server = serve_live_map(cfg, parts, cfg.output_dir)

@@ -18,15 +18,20 @@ def bundle(tmp_path_factory):
     return make_tiny_bundle(tmp_path_factory.mktemp("bundle") / "tiny")
 
 
-def mission(tmp_path, bundle, budget=48, extra=""):
+def mission(tmp_path, bundle, budget=48, extra="", tta_mode="onboard"):
     p = tmp_path / "mission.yaml"
-    p.write_text(f"name: e2e\nscenario: {{synthavs: {{split: out, index: 3}}}}\nmodel: {{bundle: {bundle}}}\n"
-                 f"budget: {budget}\ntta: {{period_steps: 8}}\noutput_dir: {tmp_path / 'out'}\n{extra}")  # fmt: skip
+    p.write_text(
+        f"name: e2e\nscenario: {{synthavs: {{split: out, index: 3}}}}\nmodel: {{bundle: {bundle}}}\n"
+        f"budget: {budget}\ntta: {{period_steps: 8, mode: {tta_mode}}}\noutput_dir: {tmp_path / 'out'}\n{extra}"
+    )
     return p
 
 
 def test_run_end_to_end_applies_tta_and_reports_loop_lag(tmp_path, bundle, capsys):
-    rc = main(["run", "--mission", str(mission(tmp_path, bundle)), "--quiet", "--speedup", "100",
+    """The reference mode applies every update that passes the guard (the onboard mode may reject
+    them all on a short random-weight mission: the next test)."""
+    m = mission(tmp_path, bundle, tta_mode="reference")
+    rc = main(["run", "--mission", str(m), "--quiet", "--speedup", "100",
                "--json", str(tmp_path / "s.json")])  # fmt: skip
     assert rc == 0
     out = tmp_path / "out"
@@ -47,6 +52,22 @@ def test_run_end_to_end_applies_tta_and_reports_loop_lag(tmp_path, bundle, capsy
     for name in ("map_start.png", "map_end.png", "mission.gif", "mission.geojson"):
         assert (out / name).stat().st_size > 0
     assert "budget_end" in capsys.readouterr().out
+
+
+def test_run_onboard_mode_says_why_it_kept_the_map(tmp_path, bundle):
+    """The default onboard mode: each update is applied or rejected with its reason and gain; a
+    rejected update writes no map and is not a fallback."""
+    assert main(["run", "--mission", str(mission(tmp_path, bundle)), "--quiet", "--speedup", "100"]) == 0
+    out = tmp_path / "out"
+    summary = json.loads((out / "summary.json").read_text())
+    ev = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    rejected = [e for e in ev if e["event"] == "tta_rejected"]
+    assert summary["tta_rejected"] == len(rejected) and summary["tta_fallbacks"] == 0
+    assert summary["tta_updates_applied"] + summary["tta_rejected"] == summary["tta_submitted"] >= 3
+    for e in rejected:
+        assert e["reason"] in ("not_better", "no_detections"), e
+        assert e["reason"] == "no_detections" or e["gain_nats"] < 1.0
+    assert len(list((out / "maps").glob("map_*.npy"))) == 1 + summary["tta_updates_applied"]
 
 
 def test_run_refuses_to_clobber_an_unfinished_mission_and_resume_needs_one(tmp_path, bundle, capsys):

@@ -242,3 +242,18 @@ def test_stats_survive_a_checkpoint_round_trip():
     back = TTAStats()
     back.restore(report | {"latencies_s": st.latencies_s})
     assert back.report() == report and back.completed == st.completed
+
+
+def test_a_rejection_logs_its_reason_and_figures():
+    from onboard.runtime.tta_scheduler import Rejected
+
+    async def main():
+        log = Log()
+        s = TTAScheduler(Worker(result=Rejected("not_better", {"gain_nats": 0.2})), 20, 5.0, log)
+        s.on_step(1, samples(1), True)
+        await _until(lambda: "tta_rejected" in log.kinds(), "the rejection")
+        await s.close()
+        return [f for k, f in log.events if k == "tta_rejected"][0], s.stats
+
+    event, stats = asyncio.run(main())
+    assert event["reason"] == "not_better" and event["gain_nats"] == 0.2 and stats.rejected == 1
