@@ -2,7 +2,7 @@
 # companion computer limited to 2 cores). Device profiles are data: the runtime reads the
 # execution provider, precision, threads and TTA schedule from here. Schema: docs/profiles.md.
 name: x86-cpu-2
-description: "x86-64 CPU, 2 cores, onnxruntime CPU EP with the int8 trunk; TTA head in torch fp32"
+description: "x86-64 CPU, 2 cores, onnxruntime CPU EP with the int8 trunk; TTA scope mlp in torch (bf16 map)"
 execution_provider: CPUExecutionProvider
 precision: int8        # dynamic-quantised trunk/head ONNX (bundle variant *_int8.onnx)
 # onnxruntime intra-op threads and torch threads of the TTA worker. One: the second core stays with the
@@ -22,18 +22,20 @@ tta:
 # Expected latencies (seconds) with the real ViT-L/14 @ 336 architecture (random weights: dense-layer
 # timings do not depend on the values). See latency_notes for where each figure comes from.
 expected_latency_s:
-  first_map: 2.3
-  tta_update: 0.48
+  first_map: 0.94
+  tta_update: 0.15
+  tta_update_head: 0.31
   tta_update_reference: 20.0
-  kmeans: 0.19
-  planner_step: 0.0001
+  kmeans: 0.17
+  planner_step: 0.00004
 latency_notes:
-  first_map: "measured: int8 ONNX ViT-L trunk 2.23 s (median of 3, interleaved with fp32 7.88 s; searchtta profile --arch vit-l-14-336 --arch-trunk onnx), plus head and map"
-  tta_update: "measured: searchtta profile --arch vit-l-14-336 --profile x86-cpu-2, head scope, 151 samples, medians 0.36 s and 0.48 s in two runs (load ~4)"
-  tta_update_reference: "measured: same runs, whole-encoder forward + backward + Adam + forward (304 M parameters): 27.2 s and 19.9 s"
-  kmeans: "measured: same runs, select_regions on 576 x 512 (k = 1..8 + silhouettes): 0.18 s and 0.19 s"
+  first_map: "measured: searchtta profile --bundle VIT_L_BUNDLE --profile x86-cpu-2 (int8 trunk on 2 non-spinning threads + head + map), 0.938 s and 0.931 s in two runs (2026-12-15, load 3.7-10); fp32 trunk 4.16 s and 3.64 s in the same runs; int8 patch cosine vs fp32 min 0.99955"
+  tta_update: "measured: same runs, scope mlp with the bf16 map, 151 samples (104 distinct cells), medians 0.150 s and 0.136 s (new map alone 0.047 s and 0.045 s; at fp32 0.178 s and 0.176 s)"
+  tta_update_head: "measured: same runs, scope head (last block + projection), 0.313 s and 0.308 s"
+  tta_update_reference: "measured: same runs, whole-encoder forward + backward + Adam + forward (304 M parameters): 26.1 s and 14.0 s (174x and 102x the mlp update)"
+  kmeans: "measured: same runs, select_regions on 576 x 512 (k = 1..8 + silhouettes): 0.174 s and 0.139 s"
   planner_step: "measured: same runs, Information Surfing next_cell, median of 50"
-latency_source: "`searchtta profile` with the ViT-L/14@336 architecture on the project's shared 2-core x86-64 VM (2026-12-13)"
+latency_source: "`searchtta profile` with a random-weight ViT-L/14@336 bundle on the project's shared 2-core x86-64 VM (2026-12-15; issue 16)"
 # Limits `searchtta profile` checks (pass/fail): issue 16's targets for ViT-L on this class of machine.
 # *_s / *_mb are maxima; min_speedup_vs_reference is the profile scope's required speed-up over the
 # reference procedure in the same run.

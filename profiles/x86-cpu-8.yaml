@@ -7,16 +7,19 @@ threads: 8
 tta:
   period_steps: 20
   deadline_s: 1.0
-  scope: head
+  scope: mlp
+  precision: fp32      # bf16 pays only with AMX-BF16 / AVX512-BF16 (x86-cpu-2's Xeon has it)
 expected_latency_s:
-  first_map: 0.65
-  tta_update: 0.06
+  first_map: 0.2
+  tta_update: 0.03
+  tta_update_head: 0.06
   tta_update_reference: 4.3
   kmeans: 0.1
   planner_step: 0.0001
 latency_notes:
-  first_map: "estimated, scaled from the x86-cpu-2 measured 1-thread figure (4.06 s, torch fp32 trunk) by 8 threads at ~80% efficiency"
-  tta_update: "estimated, scaled from the x86-cpu-2 measured 1-thread figure (0.36 s) by 8 threads at ~75% efficiency"
+  first_map: "estimated, scaled from the int8 ViT-L trunk measured at 1 thread on the x86-cpu-2 VM (1.24 s, docs/profiles.md int8 table) by 8 threads at ~80% efficiency, plus head and map"
+  tta_update: "estimated, from FLOPs: mlp scope ~15.6 GFLOP at 8 threads x 132 GFLOP/s (fp32 matmul, one core of the x86-cpu-2 Xeon, measured) at ~50% efficiency"
+  tta_update_head: "estimated, scaled from the x86-cpu-2 measured 1-thread head-scope figure (0.36 s) by 8 threads at ~75% efficiency"
   tta_update_reference: "estimated, scaled from the x86-cpu-2 measured 1-thread figure (27.2 s) by 8 threads at ~80% efficiency"
   kmeans: "estimated: OpenCV k-means is partly multi-threaded, silhouettes are numpy (BLAS); x86-cpu-2 measured 0.18 s"
   planner_step: "estimated: single-threaded numpy, same as x86-cpu-2 (measured 0.0001 s)"
