@@ -4,10 +4,11 @@
     searchtta profile --arch vit-l-14-336 --profile x86-cpu-2 --json prof.json
 
 Measured here, on this machine, in one run (details in docs/profiles.md): the first score map
-(trunk + head + map), one TTA update (reset + one SPPP/Adam step + map regeneration) per scope,
-the reference procedure (whole-encoder forward + backward + Adam + forward), k-means regions,
-an Information Surfing planner step and the peak memory. Every figure is checked against the
-profile's `budgets`.
+(trunk + head + map; per trunk precision with a bundle), one TTA update (reset + one SPPP/Adam
+step + map regeneration) for every scope side by side (head, last-k, mlp, full) with its ratio to
+the reference procedure (whole-encoder forward + backward + Adam + forward) timed in the same run,
+k-means regions, every planner's decision time and the peak memory of the runtime path (in a
+fresh process when there is a bundle). Every figure is checked against the profile's `budgets`.
 """
 
 from __future__ import annotations
