@@ -208,7 +208,8 @@ def build_tta(
 
     from onboard.vision.tta_onboard import make_engine
 
-    engine = make_engine(encoder, query, mode=mode, scope=profile.tta.scope, fp_per_step=fp_per_step)
+    engine = make_engine(encoder, query, mode=mode, fp_per_step=fp_per_step, scope=profile.tta.scope,
+                         precision=profile.tta.precision)  # fmt: skip
 
     from onboard.runtime.tta_scheduler import Rejected
 

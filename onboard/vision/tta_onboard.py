@@ -14,22 +14,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from onboard.core.regions import Regions, kmeans
+from onboard.core.regions import kmeans
 from onboard.core.scoremap import ScoreMap, to_grid
 from onboard.core.sppp import (
     DEFAULT_TTA_MODE,
     LOG_EPS,
     TTA_MODES,
+    Sample,
     fit_readout,
     sample_indices,
     visit_table,
 )
 from onboard.errors import UserError
+from onboard.vision.encoder_protocol import PatchEncoder
 from onboard.vision.tta import TTAEngine
-from onboard.vision.vit import ClipVisionTransformer
 
 # -- onboard mode --------------------------------------------------------------------------------
 # Constants chosen on the tuning seeds 101-102 (docs/tta.md "Protocol"); never on the test seeds.
@@ -66,7 +68,7 @@ class OnboardTTA:
 
     def __init__(
         self,
-        encoder,
+        encoder: PatchEncoder,
         query: np.ndarray,
         regions: int = HABITAT_REGIONS,
         precision: float = PRIOR_PRECISION,
@@ -97,7 +99,7 @@ class OnboardTTA:
         self.last_scores: ScoreMap | None = None
 
     def scores(self, beta: np.ndarray) -> np.ndarray:
-        return 0.5 * (1.0 + np.tanh(0.5 * (self.z0 + self.basis @ beta)))
+        return np.asarray(0.5 * (1.0 + np.tanh(0.5 * (self.z0 + self.basis @ beta))), dtype=np.float64)
 
     def _phi(self, idx: np.ndarray, counts: np.ndarray) -> float:
         """False-positive floor in score units: fp_per_step / kappa, kappa = C / sum p0 (the
@@ -107,7 +109,7 @@ class OnboardTTA:
         kappa = float(counts.sum()) / float(self.scores(np.zeros_like(self.beta))[idx].sum())
         return max(self.floor, self.fp_per_step / kappa)
 
-    def update(self, samples: Sequence, step: int) -> np.ndarray | None:
+    def update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         """A new planner map if the fit explains the samples better by min_gain nats, else None."""
         idx, counts = sample_indices(samples, self.grid)
         if idx.size == 0:
@@ -115,12 +117,14 @@ class OnboardTTA:
         if not np.all(np.isfinite(counts)) or np.any(counts < 0):
             raise ValueError("TTA sample counts must be finite and >= 0")
         if not counts.sum() > 0:
-            return self._reject(step, "no_detections")
+            self._reject(step, "no_detections")
+            return None
         patches, visits, summed = visit_table(idx, counts)
         beta, gain = fit_readout(self.z0[patches], self.basis[patches], visits, summed, self._phi(idx, counts),
                                  self.precision, NEWTON_ITERATIONS)  # fmt: skip
         if not gain >= self.min_gain:
-            return self._reject(step, "not_better", gain)
+            self._reject(step, "not_better", gain)
+            return None
         self.beta = beta
         self.history.append(UpdateRecord(step, True, "accepted", gain))
         self.last_scores = ScoreMap.from_probabilities(to_grid(self.scores(beta), self.grid))
@@ -128,32 +132,26 @@ class OnboardTTA:
 
     def _reject(self, step: int, reason: str, gain: float | None = None) -> None:
         self.history.append(UpdateRecord(step, False, reason, gain))
-        return None
 
 
 def make_engine(
-    encoder,
+    encoder: PatchEncoder,
     query: np.ndarray,
     mode: str = DEFAULT_TTA_MODE,
-    scope: str | None = None,
-    lr_scale: float | None = None,
-    last_k: int = 1,
-    full_model: ClipVisionTransformer | None = None,
-    pixels: np.ndarray | None = None,
-    regions: Regions | None = None,
-    seed: int = 0,
     fp_per_step: float = 0.0,
-):
+    **reference: Any,
+) -> TTAEngine | OnboardTTA:
     """The TTA engine of a mode; the bench and the flight both build theirs here.
 
-    reference: TTAEngine on `scope` (default `full` when the full weights and tile are given,
-    else `head`) at `lr_scale` (default: the bundle's stated scale for the scope, 1 - the paper's
-    schedule exactly - for a bundle that states none, such as an exported Search-TTA encoder).
-    onboard: OnboardTTA with the detector's false-positive rate (scope / lr do not apply)."""
+    onboard: OnboardTTA with the detector's false-positive rate (the `reference` keywords do not
+    apply to it and are ignored). reference: TTAEngine(encoder, query,
+    **reference) - scope (default `full` when full_model is given, else `head`), lr_scale (default:
+    the bundle's stated scale for the scope; 1, the paper's schedule exactly, for a bundle that
+    states none, such as an exported Search-TTA encoder), last_k, full_model, pixels, regions,
+    seed, precision."""
     if mode not in TTA_MODES:
         raise UserError(f"unknown TTA mode {mode!r}; choose one of {', '.join(TTA_MODES)}")
     if mode == "onboard":
         return OnboardTTA(encoder, query, fp_per_step=fp_per_step)
-    scope = scope or ("full" if full_model is not None else "head")
-    return TTAEngine(encoder, query, scope=scope, lr_scale=lr_scale, last_k=last_k, full_model=full_model,
-                     pixels=pixels, regions=regions, seed=seed)  # fmt: skip
+    reference.setdefault("scope", "full" if reference.get("full_model") is not None else "head")
+    return TTAEngine(encoder, query, **reference)
