@@ -5,8 +5,8 @@ the same episodes (same world seed, tiles, targets, starts, planner seeds and de
 episode-to-episode spread cancels and what is left is the effect plus the arms' own chaos (a
 planner that gets a different map takes a different path). For every figure the report gives
 the mean difference (arm - baseline) and a 95 % confidence interval from the normal
-approximation over episodes (mean +- 1.96 sd / sqrt(n)), with the counts of episodes that got
-better and worse.
+approximation over episodes (mean +- 1.96 sd / sqrt(n)), with the counts of episodes whose
+figure went higher and lower (for RMSE, lower is better).
 
 Bottom 5 % / 2 % are paired on the same episodes: the subset is chosen by the initial map's
 quality at the targets, which both arms share. RMSE also gets the arm's own last-minus-first
@@ -29,11 +29,11 @@ def mean_ci(diff: Sequence[float]) -> dict:
     """Mean and 95 % normal-approximation interval of paired differences."""
     d = np.asarray([x for x in diff if x is not None and not math.isnan(x)], dtype=float)
     if d.size == 0:
-        return {"mean": None, "ci_low": None, "ci_high": None, "n": 0, "better": 0, "worse": 0}
+        return {"mean": None, "ci_low": None, "ci_high": None, "n": 0, "higher": 0, "lower": 0}
     half = Z95 * float(d.std(ddof=1)) / math.sqrt(d.size) if d.size > 1 else float("nan")
     mean = float(d.mean())
     return {"mean": mean, "ci_low": mean - half, "ci_high": mean + half, "n": int(d.size),
-            "better": int((d > 0).sum()), "worse": int((d < 0).sum())}  # fmt: skip
+            "higher": int((d > 0).sum()), "lower": int((d < 0).sum())}  # fmt: skip
 
 
 def bottom_indices(quality: np.ndarray, frac: float) -> np.ndarray:
