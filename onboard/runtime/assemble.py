@@ -149,8 +149,7 @@ def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim"
         )
     bundle = load_bundle(bundle_dir)
     query = load_query(cfg, scenario, bundle)
-    encoder = SatelliteEncoder(bundle, precision=profile.precision, providers=(profile.execution_provider,),
-                               intra_op_threads=profile.threads)  # fmt: skip
+    encoder = SatelliteEncoder.from_profile(bundle, profile)  # provider, precision, threads, spin-wait
     encoder.encode(scenario.rgb)
     base = encoder.score_map(query)
     if base.problem() is not None:

@@ -9,8 +9,9 @@ import torch
 from onboard.core.scoremap import ScoreMap, map_is_valid
 from onboard.errors import UserError
 from onboard.vision.bundle import load_bundle
-from onboard.vision.encoder import FakeEncoder, SatelliteEncoder
+from onboard.vision.encoder import SatelliteEncoder
 from onboard.vision.preprocess import preprocess_rgb
+from tests.fakes.encoder import FakeEncoder
 
 
 @pytest.fixture(scope="module")
