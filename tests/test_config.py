@@ -32,6 +32,7 @@ from onboard.config import (
 )
 from onboard.config_yaml import _Section, field_rule, read_dataclass, rule
 from onboard.core.grid import FRAME_PX, GRID_N
+from onboard.core.sppp import TTA_MODES
 
 GOOD = """\
 name: field-test
@@ -227,7 +228,7 @@ def test_bounds_from_field_metadata_are_enforced_with_one_line_naming_the_key():
         ("scenario.synthavs", "seed", 1.5, "scenario.synthavs.seed: must be an integer, got 1.5"),
         ("live_map", "host", "example.org", "live_map.host: must be an IP address"),
         ("live_map", "token", "short", "live_map.token: must be at least 8 characters"),
-        ("tta", "mode", "fast", "tta.mode: must be one of onboard, reference, got 'fast'"),
+        ("tta", "mode", "fast", f"tta.mode: must be one of {', '.join(TTA_MODES)}, got 'fast'"),
         ("gcs", "enabled", "yes", "gcs.enabled: must be true or false, got 'yes'"),
     ],
 )
