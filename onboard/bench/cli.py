@@ -41,6 +41,11 @@ examples:
 """
 
 
+# What each TTA mode adapts unless --tta-scope says: the reference procedure adapts the whole
+# encoder; the onboard mode the profiles' fast scope (LN2 + MLP + projection); habitat: no weights.
+DEFAULT_SCOPE = {"reference": "full", "onboard": "mlp", "habitat": "head"}
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "bench",
@@ -79,14 +84,15 @@ def register(sub) -> None:
         "--tta-mode",
         default=DEFAULT_TTA_MODE,
         choices=TTA_MODES,
-        help="onboard: the robust default (habitat offsets, acceptance margin; docs/tta.md); reference: the paper's "
-        "procedure (one Adam step from the base weights, scope full by default)",
+        help="onboard (default): the reference step on scope mlp, kept only if it explains the detections "
+        "better by 1 nat; reference: the paper's procedure (one Adam step from the base weights, scope "
+        "full); habitat: one logit offset per habitat cluster (docs/tta.md)",
     )
     p.add_argument(
         "--tta-scope",
         default=None,
         choices=["head", "last-k", "mlp", "full"],
-        help="what reference-mode TTA adapts (default full: the reference)",
+        help="what the onboard and reference modes adapt (default: mlp for onboard, full for reference)",
     )
     p.add_argument(
         "--baseline",
@@ -237,7 +243,7 @@ def run(args) -> int:
         budget=args.budget,
         seed=args.seed,
         tta=args.tta,
-        tta_scope=args.tta_scope or ("full" if args.tta_mode == "reference" else "head"),
+        tta_scope=args.tta_scope or DEFAULT_SCOPE[args.tta_mode],
         data_dir=args.data,
         sensor_border=args.sensor_border,
         extra={

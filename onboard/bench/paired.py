@@ -86,8 +86,10 @@ def baseline_options(opts, baseline: str):
     else:
         base.tta = True
         base.extra["tta_mode"] = baseline
-        if baseline == "reference":
-            base.tta_scope = "full" if opts.extra.get("tta_mode") != "reference" else opts.tta_scope
+        if opts.extra.get("tta_mode") != baseline:  # the baseline mode's own default scope
+            from onboard.bench.cli import DEFAULT_SCOPE
+
+            base.tta_scope = DEFAULT_SCOPE[baseline]
     return base
 
 
@@ -95,7 +97,7 @@ def arm_label(opts) -> str:
     if not opts.tta:
         return "no TTA"
     mode = opts.extra.get("tta_mode", "onboard")
-    return f"TTA {mode}" + (f" ({opts.tta_scope})" if mode == "reference" else "")
+    return f"TTA {mode}" + (f" ({opts.tta_scope})" if mode != "habitat" else "")
 
 
 def run_baseline(summary: dict, rows: list, opts, args, run_bench, console) -> None:

@@ -116,7 +116,7 @@ def _tta_engine(encoder, full, ep, opts):
     from onboard.vision.tta_onboard import make_engine
 
     kwargs = {}
-    if opts.tta_scope == "full" and opts.extra.get("tta_mode", DEFAULT_TTA_MODE) == "reference":
+    if opts.tta_scope == "full" and opts.extra.get("tta_mode", DEFAULT_TTA_MODE) != "habitat":
         pre = encoder.bundle.manifest.preprocessing
         kwargs = {
             "full_model": copy.deepcopy(full),

@@ -30,9 +30,10 @@ GAMMA = 2.0
 LOG_EPS = 1e-6
 LR_START, LR_END, LR_STEPS = 1e-6, 1e-5, 576
 TRIGGER_PERIOD = 20
-# How an update adapts (onboard/vision/tta.py): "reference" = the procedure above, exactly;
-# "onboard" = the robust default (scale-free likelihood, habitat offsets fitted by Newton, acceptance margin).
-TTA_MODES = ("onboard", "reference")
+# How an update adapts (onboard/vision/tta.py, tta_onboard.py): "reference" = the procedure above,
+# exactly; "onboard" = the default: the reference step, kept only if the scale-free likelihood of
+# the samples gains a margin over the query's map; "habitat" = one logit offset per habitat cluster.
+TTA_MODES = ("onboard", "habitat", "reference")
 DEFAULT_TTA_MODE = "onboard"
 
 Sample = tuple[tuple[int, int], float]  # (cell, count: new targets, or their summed confidences)

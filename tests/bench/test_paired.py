@@ -72,14 +72,14 @@ def test_cli_baseline_flies_both_arms_on_the_same_episodes(tmp_path, capsys):
     assert rc == 0
     summary = json.loads(out.read_text())
     p = summary["paired"]
-    assert p["episodes"] == 4 and p["arm"] == "TTA onboard" and p["baseline"] == "no TTA"
+    assert p["episodes"] == 4 and p["arm"] == "TTA onboard (mlp)" and p["baseline"] == "no TTA"
     assert summary["baseline"]["tta"] is False and summary["tta"] is True
     arm_rows = (tmp_path / "b.csv").read_text().splitlines()
     base_rows = (tmp_path / "b.baseline.csv").read_text().splitlines()
     assert len(arm_rows) == len(base_rows) == 5 and arm_rows[0] == base_rows[0]
     expected = summary["found_pct"] - summary["baseline"]["found_pct"]
     assert math.isclose(p["found_pct"]["mean"], expected, abs_tol=1e-9)
-    assert "paired: TTA onboard - no TTA, 4 episodes" in capsys.readouterr().out
+    assert "paired: TTA onboard (mlp) - no TTA, 4 episodes" in capsys.readouterr().out
 
 
 def test_cli_baseline_equal_to_the_run_is_refused(capsys):
