@@ -33,7 +33,8 @@ def cosine_similarity(patch_embeddings: np.ndarray, query_embedding: np.ndarray)
     q_norm = np.linalg.norm(query)
     if q_norm == 0 or np.any(p_norm == 0):
         raise ValueError("zero-length embedding: cosine undefined")
-    return (patches @ query) / (p_norm * q_norm)
+    cosines: np.ndarray = (patches @ query) / (p_norm * q_norm)
+    return cosines
 
 
 def patch_scores(

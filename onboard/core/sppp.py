@@ -21,8 +21,13 @@ onboard/vision/tta_onboard.py, uses one offset per habitat cluster).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import ModuleType
+from typing import TYPE_CHECKING, overload
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 A_POS = 4.0
 BETA = 1.0 / 9.0
@@ -60,12 +65,28 @@ def negative_weights(
     visited = np.unique(sample_patches)
     observed = np.bincount(labels[visited], minlength=k).astype(np.float64)
     ratio = observed / np.maximum(sizes, 1.0)
-    return np.minimum(1.0, beta * ratio**gamma)[labels[sample_patches]]
+    weights: np.ndarray = np.minimum(1.0, beta * ratio**gamma)[labels[sample_patches]]
+    return weights
 
 
-def sppp_loss(p, counts, a_neg, a_pos: float = A_POS, xp=np):
+@overload
+def sppp_loss(
+    p: np.ndarray, counts: np.ndarray, a_neg: np.ndarray, a_pos: float = ..., xp: ModuleType = ...
+) -> np.float64: ...
+@overload
+def sppp_loss(
+    p: torch.Tensor, counts: torch.Tensor, a_neg: torch.Tensor, a_pos: float = ..., xp: ModuleType = ...
+) -> torch.Tensor: ...
+def sppp_loss(
+    p: np.ndarray | torch.Tensor,
+    counts: np.ndarray | torch.Tensor,
+    a_neg: np.ndarray | torch.Tensor,
+    a_pos: float = A_POS,
+    xp: ModuleType = np,
+) -> np.float64 | torch.Tensor:
     """Summed SPPP loss; works on numpy arrays or torch tensors (pass xp=torch)."""
-    return (a_neg * p - a_pos * counts * xp.log(p + LOG_EPS)).sum()
+    loss: np.float64 | torch.Tensor = (a_neg * p - a_pos * counts * xp.log(p + LOG_EPS)).sum()
+    return loss
 
 
 def learning_rate(step: int, scale: float = 1.0) -> float:
@@ -90,7 +111,7 @@ def tta_samples(trajectory: Sequence[tuple[int, int]], new_per_step: Sequence[in
     ]
 
 
-def _count(c) -> float:
+def _count(c: float) -> float:
     """A count stays an int when it is one (perfect sensor); confidence-weighted counts are floats."""
     return int(c) if float(c).is_integer() else float(c)
 
