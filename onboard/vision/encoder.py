@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,6 +27,11 @@ from onboard.errors import UserError
 from onboard.vision.bundle import HEAD_INPUT, HEAD_OUTPUT, TRUNK_INPUT, TRUNK_OUTPUT, ModelBundle
 from onboard.vision.preprocess import preprocess_rgb
 from onboard.vision.vit import ClipVisionHead
+
+if TYPE_CHECKING:  # onnxruntime ships no type information (pyproject: ignore_missing_imports): Any
+    import onnxruntime as ort
+
+    from onboard.device_profile import DeviceProfile
 
 
 class Encoder(ABC):
@@ -54,9 +61,9 @@ class Encoder(ABC):
 def _session_options(
     intra_op_threads: int | None,
     inter_op_threads: int | None,
-    profile_prefix: str | None,
+    profile_prefix: str | Path | None,
     allow_spinning: bool | None = None,
-):
+) -> ort.SessionOptions:
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -73,13 +80,13 @@ def _session_options(
 
 
 def open_session(
-    path,
+    path: str | Path,
     providers: Sequence[str],
-    intra_op_threads=None,
-    inter_op_threads=None,
-    profile_prefix=None,
+    intra_op_threads: int | None = None,
+    inter_op_threads: int | None = None,
+    profile_prefix: str | Path | None = None,
     allow_spinning: bool | None = None,
-):
+) -> ort.InferenceSession:
     """An onnxruntime session that really uses the first requested provider (no silent CPU fallback).
 
     `profile_prefix`: turn on onnxruntime's profiler; `session.end_profiling()` returns its JSON path.
@@ -147,7 +154,9 @@ class SatelliteEncoder(Encoder):
         self._patches: np.ndarray | None = None
 
     @classmethod
-    def from_profile(cls, bundle: ModelBundle, profile, precision: str | None = None) -> SatelliteEncoder:
+    def from_profile(
+        cls, bundle: ModelBundle, profile: DeviceProfile, precision: str | None = None
+    ) -> SatelliteEncoder:
         """The encoder a device profile asks for: provider, precision (default the profile's),
         `threads` for the head session, `trunk_threads` for the trunk, `spin_wait`."""
         return cls(bundle, precision or profile.precision, (profile.execution_provider,),
@@ -166,23 +175,24 @@ class SatelliteEncoder(Encoder):
         if self._head_session is not None:
             patches = self._head_session.run([HEAD_OUTPUT], {HEAD_INPUT: tokens})[0][0]
         else:
+            assert self._torch_head is not None  # head_runtime "torch" (checked in __init__)
             with torch.no_grad():
                 patches = self._torch_head(torch.from_numpy(tokens))[0].numpy()
         self._tokens = tokens
         self._patches = patches.astype(np.float32)
 
-    def _require_tile(self) -> None:
-        if self._tokens is None:
+    def _require_tile(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current tile's (trunk tokens, base patch embeddings); encode() sets both together."""
+        if self._tokens is None or self._patches is None:
             raise RuntimeError("no tile encoded yet: call encode(rgb) first")
+        return self._tokens, self._patches
 
     def patch_embeddings(self) -> np.ndarray:
-        self._require_tile()
-        return self._patches
+        return self._require_tile()[1]
 
     def trunk_tokens(self) -> torch.Tensor:
         """The cached trunk output (1, num_tokens, hidden) of the current tile, as a torch tensor."""
-        self._require_tile()
-        return torch.from_numpy(self._tokens)
+        return torch.from_numpy(self._require_tile()[0])
 
     def build_torch_head(self) -> ClipVisionHead:
         """A new fp32 torch head initialised to the base weights (independent copy)."""
@@ -194,4 +204,5 @@ class SatelliteEncoder(Encoder):
     def patch_embeddings_with(self, head: ClipVisionHead) -> np.ndarray:
         """(grid*grid, D) embeddings of the current tile under a (possibly adapted) torch head."""
         with torch.no_grad():
-            return head(self.trunk_tokens())[0].numpy()
+            out: torch.Tensor = head(self.trunk_tokens())  # nn.Module.__call__ returns Any
+            return out[0].numpy()

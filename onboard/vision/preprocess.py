@@ -27,8 +27,8 @@ DEFAULT_IMAGE_SIZE = 336
 def preprocess_rgb(
     rgb: np.ndarray,
     image_size: int = DEFAULT_IMAGE_SIZE,
-    mean: tuple[float, float, float] = IMAGENET_MEAN,
-    std: tuple[float, float, float] = IMAGENET_STD,
+    mean: tuple[float, ...] = IMAGENET_MEAN,  # 3 values, checked below
+    std: tuple[float, ...] = IMAGENET_STD,
 ) -> np.ndarray:
     """RGB uint8 (H, W, 3) -> normalised float32 (1, 3, image_size, image_size)."""
     if not isinstance(rgb, np.ndarray):

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -118,7 +119,7 @@ class ClipVisionConfig:
         return {**asdict(self), "model_type": "clip_vision_model"}
 
 
-def _activation(name: str):
+def _activation(name: str) -> Callable[[torch.Tensor], torch.Tensor]:
     if name == "quick_gelu":
         return lambda x: x * torch.sigmoid(1.702 * x)
     if name == "gelu":
@@ -168,7 +169,10 @@ class ClipAttention(nn.Module):
         v = self._split_heads(self.v_proj(x))
         out = F.scaled_dot_product_attention(q, k, v)  # scale head_dim**-0.5, as HF CLIP
         batch, _, tokens, _ = out.shape
-        return self.out_proj(out.transpose(1, 2).reshape(batch, tokens, self.heads * self.head_dim))
+        y: torch.Tensor = self.out_proj(
+            out.transpose(1, 2).reshape(batch, tokens, self.heads * self.head_dim)
+        )
+        return y
 
 
 class ClipMLP(nn.Module):
@@ -179,7 +183,8 @@ class ClipMLP(nn.Module):
         self.fc2 = nn.Linear(config.intermediate_size, config.hidden_size)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fc2(self.act(self.fc1(x)))
+        y: torch.Tensor = self.fc2(self.act(self.fc1(x)))
+        return y
 
 
 class ClipEncoderLayer(nn.Module):
@@ -193,11 +198,13 @@ class ClipEncoderLayer(nn.Module):
     def forward(self, x: torch.Tensor, query_index: torch.Tensor | None = None) -> torch.Tensor:
         """Pre-LN block. With `query_index` (token indices), only those rows are computed and returned."""
         normed = self.layer_norm1(x)
+        h: torch.Tensor
         if query_index is None:
             h = x + self.self_attn(normed)
         else:
             h = x[:, query_index] + self.self_attn(normed, queries=normed[:, query_index])
-        return h + self.mlp(self.layer_norm2(h))
+        y: torch.Tensor = h + self.mlp(self.layer_norm2(h))
+        return y
 
 
 class ClipEncoder(nn.Module):
@@ -251,7 +258,7 @@ class ClipVisionTransformer(nn.Module):
         size = self.config.image_size
         if pixels.ndim != 4 or tuple(pixels.shape[1:]) != (self.config.num_channels, size, size):
             raise ValueError(f"pixels must be (B, 3, {size}, {size}), got {tuple(pixels.shape)}")
-        x = self.vision_model.pre_layrnorm(self.vision_model.embeddings(pixels))
+        x: torch.Tensor = self.vision_model.pre_layrnorm(self.vision_model.embeddings(pixels))
         for layer in self.layers[: self.split_block]:
             x = layer(x)
         return x
@@ -301,7 +308,7 @@ class ClipVisionTransformer(nn.Module):
 
 def _run_head(
     config: ClipVisionConfig,
-    head_layers: list[ClipEncoderLayer],
+    head_layers: Sequence[nn.Module],  # ClipEncoderLayer blocks (nn.ModuleList is not generic)
     projection: nn.Linear,
     tokens: torch.Tensor,
     query_index: torch.Tensor | None,
@@ -330,6 +337,11 @@ def _run_head(
 
 class _Namespace(nn.Module):
     """Empty container so head keys read vision_model.encoder.layers.N... like the full model."""
+
+    # The submodules ClipVisionHead registers (vision_model.encoder, encoder.layers), declared for
+    # the type checker only: bare annotations create no class attributes.
+    encoder: _Namespace
+    layers: nn.ModuleDict
 
 
 class ClipVisionHead(nn.Module):
