@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 U8_UNUSED, I8_UNUSED, I16_UNUSED, U32_UNUSED = 255, 127, 32767, 0xFFFFFFFF
 CPU_SLOTS, TEMP_SLOTS = 8, 8
@@ -104,12 +106,12 @@ class BoardStatus:
                     return None
         return None
 
-    def sample(self) -> dict:
+    def sample(self) -> dict[str, Any]:
         """The fields of ONBOARD_COMPUTER_STATUS (unused ones set as the message defines)."""
         cpu = [min(max(c, 0), 100) for c in self.cpu_load_pct()[:CPU_SLOTS]]
         board, cores = self.temperatures_c()
         mem, storage, gpu = self.memory_mib(), self.storage_mib(), self.gpu_load_pct()
-        clamp8 = lambda c: max(-128, min(126, c))  # noqa: E731  (127 means unused)
+        clamp8: Callable[[int], int] = lambda c: max(-128, min(126, c))  # noqa: E731  (127 means unused)
         return {
             "time_usec": int(time.time() * 1e6),
             "uptime": int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF,
@@ -134,7 +136,7 @@ class BoardStatus:
         }
 
 
-def summary_line(fields: dict) -> str:
+def summary_line(fields: dict[str, Any]) -> str:
     """'cpu 34 % (2 cores), 52 C, mem 1.2/7.6 GiB' from sample()'s fields, for a display."""
     cpu = [c for c in fields["cpu_cores"] if c != U8_UNUSED]
     parts = [f"cpu {sum(cpu) / len(cpu):.0f} % ({len(cpu)} cores)" if cpu else "cpu ?"]

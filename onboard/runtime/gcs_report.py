@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 PREFIX = "STTA"
 TEXT_WIDTH = 49  # STATUSTEXT holds 50; MAVSDK sends exactly 50 as two chunks (the second empty)
@@ -75,11 +76,11 @@ def split_text(text: str, width: int = TEXT_WIDTH, max_lines: int = MAX_LINES) -
     return lines
 
 
-def _f(v, fmt: str, none: str = "?") -> str:
+def _f(v: object, fmt: str, none: str = "?") -> str:
     return none if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
 
 
-def describe(rec: dict, p: Progress) -> list[GcsLine]:
+def describe(rec: dict[str, Any], p: Progress) -> list[GcsLine]:
     """The messages one record gives (after `p` has been updated with it); most give none."""
     ev = rec.get("event")
     if ev == "mission_start":
@@ -140,7 +141,7 @@ def radio_lines(messages: list[GcsLine]) -> list[GcsLine]:
     return [GcsLine(m.severity, piece, m.keep) for m in messages for piece in split_text(m.text)]
 
 
-def follow(p: Progress, rec: dict) -> list[GcsLine]:
+def follow(p: Progress, rec: dict[str, Any]) -> list[GcsLine]:
     """Update `p` with one record; returns the lines it gives (the ground station's and the live map's)."""
     ev = rec.get("event")
     if ev == "mission_start":
@@ -186,7 +187,7 @@ class GcsReport:
         self.queue = TextQueue(text_rate_hz, burst, max_pending)
         self.changed = False  # progress changed since the last progress_values()
 
-    def observe(self, rec: dict, now: float) -> list[GcsLine]:
+    def observe(self, rec: dict[str, Any], now: float) -> list[GcsLine]:
         """Take one record (wall time `now`); returns the lines it queued."""
         lines = radio_lines(follow(self.progress, rec))
         self.changed = True
@@ -220,7 +221,8 @@ class TextQueue:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.rate_hz, self.burst, self.max_pending = rate_hz, burst, max_pending
-        self._tokens, self._t = float(burst), None
+        self._tokens = float(burst)
+        self._t: float | None = None
         self.pending: deque[GcsLine] = deque()
         self.dropped = 0  # in all
         self._unreported = 0

@@ -8,7 +8,9 @@ every frame of mission.gif (onboard.runtime.outputs).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -59,7 +61,8 @@ def map_version_words(versions: list[int], version: int) -> str:
 def colour_map(values: np.ndarray) -> np.ndarray:
     """[0, 1] values -> RGB (inferno), the scale of the map and of the legend's colour bar."""
     grey = (np.clip(values, 0.0, 1.0) * 255).astype(np.uint8)
-    return cv2.cvtColor(cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+    rgb: np.ndarray = cv2.cvtColor(cv2.applyColorMap(grey, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+    return rgb
 
 
 # symbols (shared by map and legend) ---------------------------------------------------------
@@ -89,7 +92,14 @@ def draw_target(img: np.ndarray, xy: tuple[int, int], found: bool) -> None:
     cv2.drawMarker(img, xy, TARGET_FOUND if found else TARGET_MISSED, cv2.MARKER_TILTED_CROSS, 10, 1, AA)
 
 
-def _text(img, text, xy, scale=0.45, colour=WHITE, thickness=1) -> None:
+def _text(
+    img: np.ndarray,
+    text: str,
+    xy: tuple[int, int],
+    scale: float = 0.45,
+    colour: tuple[int, int, int] = WHITE,
+    thickness: int = 1,
+) -> None:
     cv2.putText(img, text, xy, FONT, scale, colour, thickness, AA)
 
 
@@ -130,8 +140,9 @@ class FrameRenderer:
         for xy in info.detections_px:
             draw_detection(img, xy)
         if len(info.track_px):
-            draw_start(img, tuple(int(v) for v in info.track_px[0]))
-            draw_vehicle(img, tuple(int(v) for v in info.track_px[-1]))
+            # track_px is (k, 2): each row is one (x, y) pair
+            draw_start(img, cast("tuple[int, int]", tuple(int(v) for v in info.track_px[0])))
+            draw_vehicle(img, cast("tuple[int, int]", tuple(int(v) for v in info.track_px[-1])))
         body = np.hstack([img, self.panel])
         return np.vstack([self._header(info, body.shape[1]), body])
 
@@ -158,7 +169,7 @@ class FrameRenderer:
         _text(p, "0.0  low", (40, top + height), 0.4)
         if self.sat is not None:
             _text(p, "over the satellite tile", (12, top + height + 20), 0.36, TEXT_DIM)
-        items = [
+        items: list[tuple[str, Callable[[tuple[int, int]], None]]] = [
             (
                 "track (cells flown)",
                 lambda xy: draw_track(

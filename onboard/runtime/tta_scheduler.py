@@ -21,11 +21,13 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import TypeAlias
 
 import numpy as np
 
 from onboard.core.scoremap import planner_map_problem
 from onboard.core.sppp import Sample, should_trigger
+from onboard.runtime.records import JsonDict
 
 
 @dataclass(frozen=True)
@@ -36,7 +38,8 @@ class Rejected:
     detail: dict[str, float | None] = field(default_factory=dict)
 
 
-MapUpdate = Callable[[list[Sample], int], "np.ndarray | Rejected | None"]  # None: rejected, no reason
+UpdateResult: TypeAlias = np.ndarray | Rejected | None  # None: rejected, no reason
+MapUpdate = Callable[[list[Sample], int], UpdateResult]
 Log = Callable[..., None]
 
 
@@ -62,7 +65,7 @@ class TTAStats:
     latencies_s: list[float] = field(default_factory=list)
     staleness_steps: list[int] = field(default_factory=list)  # applied step - submitted step
 
-    def restore(self, saved: dict) -> None:
+    def restore(self, saved: JsonDict) -> None:
         """Continue the counts of a previous session (from its checkpoint)."""
         self.submitted = int(saved["tta_submitted"])
         self.applied = int(saved["tta_updates_applied"])
@@ -74,7 +77,7 @@ class TTAStats:
         self.completed = len(self.latencies_s)
         self.staleness_steps = [int(x) for x in saved.get("staleness_steps", [])]
 
-    def report(self) -> dict:
+    def report(self) -> JsonDict:
         lat = self.latencies_s
         return {
             "tta_submitted": self.submitted,
@@ -110,7 +113,7 @@ class TTAScheduler:
         self.stats = TTAStats()
         self.clock = clock  # real seconds: deadlines bound compute (injected: tests run a fake one)
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tta-worker")
-        self._running: asyncio.Future | None = None
+        self._running: asyncio.Future[UpdateResult] | None = None
         self._ready: tuple[_Job, np.ndarray] | None = None
         self._deferred = False
         self._next_id = 0
@@ -189,13 +192,13 @@ class TTAScheduler:
         self.log("tta_fallback", job=job.id, step=job.step, reason=reason, latency_s=round(latency_s, 4),
                  detail=detail[:200])  # fmt: skip
 
-    def _on_deadline(self, job: _Job, fut: asyncio.Future) -> None:
+    def _on_deadline(self, job: _Job, fut: asyncio.Future[UpdateResult]) -> None:
         if not fut.done():
             job.missed_deadline = True
             self._fallback(job, "deadline", self.clock() - job.t_submit,
                            f"no result within {self.deadline_s:g} s; last corrected map kept")  # fmt: skip
 
-    def _on_done(self, job: _Job, fut: asyncio.Future) -> None:
+    def _on_done(self, job: _Job, fut: asyncio.Future[UpdateResult]) -> None:
         latency = self.clock() - job.t_submit
         if job.deadline_handle is not None:
             job.deadline_handle.cancel()
@@ -220,9 +223,9 @@ class TTAScheduler:
             self.log("tta_rejected", job=job.id, step=job.step, latency_s=round(latency, 4), reason=why.reason,
                      **why.detail)  # fmt: skip
             return
-        why = planner_map_problem(result, self.n)
-        if why is not None:
-            self._fallback(job, "guard", latency, why)
+        problem = planner_map_problem(result, self.n)
+        if problem is not None:
+            self._fallback(job, "guard", latency, problem)
             return
         self.stats.completed += 1
         self.stats.latencies_s.append(latency)
