@@ -15,9 +15,9 @@ cannot load (e.g. CUDA without its libraries), which here is an error, not a fal
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -193,6 +193,11 @@ class SatelliteEncoder(Encoder):
     def trunk_tokens(self) -> torch.Tensor:
         """The cached trunk output (1, num_tokens, hidden) of the current tile, as a torch tensor."""
         return torch.from_numpy(self._require_tile()[0])
+
+    @property
+    def manifest_extra(self) -> Mapping[str, Any]:
+        """The bundle manifest's free-form `extra` (TorchHeadEncoder, onboard/vision/encoder_protocol.py)."""
+        return self.bundle.manifest.extra
 
     def build_torch_head(self) -> ClipVisionHead:
         """A new fp32 torch head initialised to the base weights (independent copy)."""

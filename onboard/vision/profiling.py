@@ -21,8 +21,9 @@ import resource
 import statistics
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -43,7 +44,7 @@ class Timing:
     median_s: float
     runs_s: tuple[float, ...]
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, float | list[float]]:
         return {"median_s": round(self.median_s, 6), "runs_s": [round(t, 6) for t in self.runs_s]}
 
 
@@ -137,6 +138,11 @@ class TorchTrunkEncoder(Encoder):
     def build_torch_head(self) -> ClipVisionHead:
         return self.model.extract_head()
 
+    @property
+    def manifest_extra(self) -> Mapping[str, Any]:
+        """No bundle, so no manifest `extra` (TTA adapts at the reference lr scale)."""
+        return {}
+
 
 class ReferenceUpdate:
     """The reference TTA update on the whole encoder (see the module docstring)."""
@@ -174,10 +180,10 @@ class ReferenceUpdate:
             for p, base in zip(self.params, self._base, strict=True):
                 p.copy_(base)
         optimiser = torch.optim.Adam(self.params, lr=learning_rate(step, self.lr_scale))
-        p = self._scores()[torch.from_numpy(idx)]
-        loss = sppp_loss(p, torch.from_numpy(counts).float(), torch.from_numpy(a_neg).float(), xp=torch)
+        scores = self._scores()[torch.from_numpy(idx)]
+        loss = sppp_loss(scores, torch.from_numpy(counts).float(), torch.from_numpy(a_neg).float(), xp=torch)
         optimiser.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward()  # type: ignore[no-untyped-call]  # torch: Tensor.backward is unannotated
         optimiser.step()
         with torch.no_grad():
             probs = self._scores().double().numpy()

@@ -26,21 +26,25 @@ map regeneration afterwards runs every token without gradients.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import cast
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from onboard.core.regions import Regions, select_regions
 from onboard.core.scoremap import ScoreMap, to_grid
 from onboard.core.sppp import (
+    Sample,
     learning_rate,
     negative_weights,
     sample_indices,
     sppp_loss,
 )
 from onboard.errors import UserError
+from onboard.vision.encoder_protocol import TorchHeadEncoder
 from onboard.vision.vit import ClipEncoderLayer, ClipVisionHead, ClipVisionTransformer, _run_head
 
 SCOPES = ("head", "last-k", "mlp", "full")
@@ -62,8 +66,11 @@ LR_SCALE_KEY = "tta_lr_scale"
 PRECISIONS = ("fp32", "bf16")
 
 
-def bundle_lr_scale(encoder, scope: str) -> float:
-    """The lr scale the encoder's bundle states for `scope` (manifest extra), else the reference."""
+def bundle_lr_scale(encoder: object, scope: str) -> float:
+    """The lr scale the encoder's bundle states for `scope` (manifest extra), else the reference.
+
+    Any object: read through `encoder.bundle.manifest.extra` where it has them (a bundle-less
+    encoder, or any other object, adapts at the reference scale)."""
     manifest = getattr(getattr(encoder, "bundle", None), "manifest", None)
     table = (getattr(manifest, "extra", None) or {}).get(LR_SCALE_KEY) or {}
     if not isinstance(table, dict):
@@ -77,7 +84,7 @@ def bundle_lr_scale(encoder, scope: str) -> float:
 class TTAEngine:
     def __init__(
         self,
-        encoder,
+        encoder: TorchHeadEncoder,
         query: np.ndarray,
         scope: str = "head",
         lr_scale: float | None = None,
@@ -111,18 +118,29 @@ class TTAEngine:
         self._base = [p.detach().clone() for p in self.params]
 
     # -------------------------------------------------------------------------------------------
-    def _build(self, encoder, scope, last_k, full_model, pixels) -> None:
+    def _build(
+        self,
+        encoder: TorchHeadEncoder,
+        scope: str,
+        last_k: int,
+        full_model: ClipVisionTransformer | None,
+        pixels: np.ndarray | None,
+    ) -> None:
         if scope == "full":
             if full_model is None or pixels is None:
                 raise UserError("TTA scope 'full' needs the full torch weights and the tile (bench only)")
-            self.model = full_model.float().train(False)
+            model = full_model.float().train(False)
+            self.model: ClipVisionTransformer | ClipVisionHead = model  # never reassigned after _build
             px = torch.from_numpy(np.ascontiguousarray(pixels, dtype=np.float32))
-            self.params = [p for p in self.model.parameters()]
-            self._forward = lambda idx: self.model.forward_head(self.model.forward_trunk(px), idx)[0]
+            self.params: list[nn.Parameter] = [p for p in self.model.parameters()]
+            self._forward: Callable[[torch.Tensor | None], torch.Tensor] = lambda idx: model.forward_head(
+                model.forward_trunk(px), idx
+            )[0]
             return
         head = encoder.build_torch_head().train(False)
         tokens = encoder.trunk_tokens()
-        layers = list(head.vision_model.encoder.layers.values())
+        # ModuleDict.values() is typed as plain Modules: the head's blocks are ClipEncoderLayers
+        layers = cast("list[ClipEncoderLayer]", list(head.vision_model.encoder.layers.values()))
         if scope == "mlp":
             self._build_mlp(head, tokens, layers)
             return
@@ -235,7 +253,7 @@ class TTAEngine:
         return torch.sigmoid(self.logit_scale * (emb @ self.query))
 
     # -------------------------------------------------------------------------------------------
-    def update(self, samples: Sequence, step: int) -> np.ndarray:
+    def update(self, samples: Sequence[Sample], step: int) -> np.ndarray:
         """One reset + Adam step on the SPPP loss over `samples`; returns the new planner map."""
         idx, counts = sample_indices(samples, self.grid)
         if idx.size == 0:
@@ -249,7 +267,7 @@ class TTAEngine:
         if self.scope == "mlp":
             for param in self.params:
                 param.grad = None
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]  # torch: Tensor.backward is unannotated
             steps = first_adam_step(self.params, lr)
             if self.precision == "bf16":  # the two big weights' change, for the bf16 map
                 self._deltas = tuple(st.to(torch.bfloat16) for st in steps[2:5:2] if st is not None)
@@ -259,7 +277,7 @@ class TTAEngine:
             # fused=True: the same Adam maths in one kernel per tensor (~4x faster step on CPU, ViT-L head).
             optimiser = torch.optim.Adam(self.params, lr=lr, fused=True)
             optimiser.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]  # torch: Tensor.backward is unannotated
             optimiser.step()
         probs = self.map_scores().double().numpy()  # regeneration: inference mode, no autograd
         self.last_loss = float(loss.detach())

@@ -31,7 +31,7 @@ from onboard.core.sppp import (
     visit_table,
 )
 from onboard.errors import UserError
-from onboard.vision.encoder_protocol import PatchEncoder
+from onboard.vision.encoder_protocol import PatchEncoder, TorchHeadEncoder
 from onboard.vision.tta import TTAEngine
 
 # Constants chosen on the tuning seeds 101-102 (docs/tta.md "Protocol"); never on the test seeds.
@@ -198,13 +198,15 @@ class OnboardTTA:
 
 
 def make_engine(
-    encoder: PatchEncoder,
+    encoder: TorchHeadEncoder,
     query: np.ndarray,
     mode: str = DEFAULT_TTA_MODE,
     fp_per_step: float = 0.0,
     **reference: Any,
 ) -> TTAEngine | OnboardTTA | HabitatTTA:
     """The TTA engine of a mode; the bench and the flight both build theirs here.
+
+    encoder: the reference engine adapts its torch head; habitat reads only its `PatchEncoder` part.
 
     reference: TTAEngine(encoder, query, **reference) - scope (default `full` when full_model is
     given, else `head`), lr_scale (default: the bundle's stated scale for the scope; 1, the
