@@ -7,18 +7,32 @@ and the loop receives ready objects (MissionParts).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import cv2
 import numpy as np
 
-from onboard.clock import RealClock, SimClock
-from onboard.config import DeviceProfile, MissionConfig
+from onboard.clock import Clock, RealClock, SimClock
+from onboard.config import AreaConfig, MissionConfig
+from onboard.core.episode import Cell
 from onboard.core.grid import GeoBounds, GeoGrid, nearest_cell
+from onboard.core.sppp import Sample
+from onboard.device_profile import DeviceProfile
 from onboard.errors import UserError
+from onboard.perception.detections import DetectionSource
+from onboard.planners.base import Planner
 from onboard.runtime.mission import MissionParts
 from onboard.runtime.sim_clock import PacedSimClock
+from onboard.vehicle.base import Vehicle
+
+if TYPE_CHECKING:  # the model side is imported lazily (torch, onnxruntime)
+    from onboard.runtime.tta_scheduler import MapUpdate, UpdateResult
+    from onboard.vision.bundle import ModelBundle
+    from onboard.vision.encoder_protocol import TorchHeadEncoder
+    from onboard.vision.tta_onboard import HabitatTTA, OnboardTTA
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 COMPACT_BUNDLE = ASSETS / "compact"
@@ -52,12 +66,14 @@ def load_scenario(cfg: MissionConfig) -> Scenario:
             raise UserError(f"scenario.synthavs: {exc}") from None
         return Scenario(ep.tile, ep.bounds, ep.query.astype(np.float64), ep.targets.astype(float),
                         nearest_cell(*ep.start), ep.gt_map.astype(np.float64))  # fmt: skip
-    area = cfg.area
+    # Without a scenario the config has an area, and an area without a geotiff has image and bounds
+    # (config._area); the casts only tell mypy so.
+    area = cast(AreaConfig, cfg.area)
     if area.geotiff is not None:
         rgb, bounds = read_geotiff(area.geotiff)
     else:
-        rgb = read_rgb(area.image)
-        bounds = GeoBounds.from_dict(area.bounds)
+        rgb = read_rgb(cast(Path, area.image))
+        bounds = GeoBounds.from_dict(cast("dict[str, float]", area.bounds))
     targets = np.array(cfg.sim.targets, dtype=float).reshape(-1, 2) if cfg.sim.targets else None
     gt = None
     if cfg.gt_map is not None:
@@ -103,14 +119,14 @@ def read_geotiff(path: Path) -> tuple[np.ndarray, GeoBounds]:
     return rgb, GeoBounds(south, north, west, east)
 
 
-def load_query(cfg: MissionConfig, scenario: Scenario, bundle) -> np.ndarray:
+def load_query(cfg: MissionConfig, scenario: Scenario, bundle: ModelBundle) -> np.ndarray:
     q = cfg.query
     dim = bundle.manifest.embedding_dim
     if q.kind == "scenario":
         emb = scenario.query
     elif q.kind == "embedding":
         try:
-            emb = np.load(q.path, allow_pickle=False)
+            emb = np.load(cast(Path, q.path), allow_pickle=False)  # the config requires query.path
         except (OSError, ValueError) as exc:
             raise UserError(f"query.embedding: cannot read {q.path} as .npy ({exc})") from None
     elif q.kind == "name":
@@ -122,7 +138,8 @@ def load_query(cfg: MissionConfig, scenario: Scenario, bundle) -> np.ndarray:
     elif q.encoder is not None:
         from onboard.vision.query_embed import embed_query
 
-        emb = embed_query(q.encoder, q.kind, q.text if q.kind == "text" else q.path)
+        # the config requires query.text for a text query, query.path for an image or a sound
+        emb = embed_query(q.encoder, q.kind, cast("str | Path", q.text if q.kind == "text" else q.path))
     else:
         raise UserError(
             f"query.{q.kind}: bundle {bundle.root} has no {q.kind} query encoder; give query.encoder "
@@ -131,7 +148,8 @@ def load_query(cfg: MissionConfig, scenario: Scenario, bundle) -> np.ndarray:
     emb = np.asarray(emb, dtype=np.float64).reshape(-1)
     if emb.shape != (dim,) or not np.all(np.isfinite(emb)) or not np.linalg.norm(emb) > 0:
         raise UserError(f"query: embedding must be {dim} finite values, not all zero; got shape {emb.shape}")
-    return emb / np.linalg.norm(emb)
+    unit: np.ndarray = emb / np.linalg.norm(emb)
+    return unit
 
 
 def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim",
@@ -180,11 +198,11 @@ def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim"
     )
 
 
-def start_cell(cfg: MissionConfig, scenario: Scenario, grid: GeoGrid, planner) -> tuple[int, int]:
+def start_cell(cfg: MissionConfig, scenario: Scenario, grid: GeoGrid, planner: Planner) -> tuple[int, int]:
     """Where the mission starts: the mission's start_cell, else the scenario's, else the centre
     (a planner may insist on its own, e.g. the lawnmower's corner)."""
     start = cfg.start_cell or scenario.start_cell or (grid.n // 2, grid.n // 2)
-    return planner.start_cell(tuple(start), grid.n)
+    return planner.start_cell(cast(Cell, tuple(start)), grid.n)
 
 
 def mission_start_latlon(cfg: MissionConfig) -> tuple[float, float]:
@@ -197,8 +215,12 @@ def mission_start_latlon(cfg: MissionConfig) -> tuple[float, float]:
 
 
 def build_tta(
-    encoder, query: np.ndarray, profile: DeviceProfile, mode: str = "onboard", fp_per_step: float = 0.0
-):
+    encoder: TorchHeadEncoder,
+    query: np.ndarray,
+    profile: DeviceProfile,
+    mode: str = "onboard",
+    fp_per_step: float = 0.0,
+) -> MapUpdate:
     """The TTA update function for the scheduler's worker: samples, step -> planner map, or
     Rejected(reason, gain) when the onboard mode rejects its update (the scheduler keeps the map). The bench builds
     its engines with the same make_engine (reference mode: the profile's scope, as `full` needs the
@@ -212,18 +234,21 @@ def build_tta(
 
     from onboard.runtime.tta_scheduler import Rejected
 
-    def update(samples, step):
+    def update(samples: list[Sample], step: int) -> UpdateResult:
         torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
         new_map = engine.update(samples, step)
         if new_map is None:  # the onboard mode rejected it: say why in the event log
-            last = engine.history[-1]
+            # only the onboard and habitat engines reject (TTAEngine.update always returns a map)
+            last = cast("OnboardTTA | HabitatTTA", engine).history[-1]
             return Rejected(last.reason, {"gain_nats": None if last.gain is None else round(last.gain, 3)})
         return new_map
 
     return update
 
 
-def make_vehicle(url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, int], speedup: float | None):
+def make_vehicle(
+    url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, int], speedup: float | None
+) -> tuple[Clock, Vehicle]:
     """SimVehicle on a sped-up PacedSimClock ("sim"), or MavsdkVehicle for a MAVLink URL (real time
     unless the vehicle is a simulator running `speedup` times faster)."""
     from onboard.vehicle.base import GeoPoint
@@ -234,7 +259,7 @@ def make_vehicle(url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, 
         speed = cfg.sim.speedup if speedup is None else speedup
         if not (speed > 0 and math.isfinite(speed)):
             raise UserError(f"--speedup must be a finite number > 0, got {speed}")
-        clock = PacedSimClock(speedup=speed)  # stalls of the host do not become simulated hover time
+        clock: Clock = PacedSimClock(speedup=speed)  # stalls of the host do not become simulated hover time
         home = GeoPoint(*grid.cell_to_latlon(start), 0.0)
         params = SimVehicleParams(
             climb_rate_m_s=cfg.sim.climb_rate_m_s, endurance_min=cfg.flight.endurance_min
@@ -253,7 +278,7 @@ def make_vehicle(url: str, cfg: MissionConfig, grid: GeoGrid, start: tuple[int, 
     )
 
 
-def gcs_sinks(cfg: MissionConfig, vehicle) -> list:
+def gcs_sinks(cfg: MissionConfig, vehicle: Vehicle) -> list[Callable[[dict[str, Any]], None]]:
     """The ground-station link for a MAVLink vehicle (gcs.enabled): a companion of the vehicle's
     MAVSDK connection and a sink of the mission's records. None for the simulated vehicle."""
     companions = getattr(vehicle, "companions", None)
@@ -267,7 +292,7 @@ def gcs_sinks(cfg: MissionConfig, vehicle) -> list:
     return [link]
 
 
-def make_source(cfg: MissionConfig, grid: GeoGrid, scenario: Scenario):
+def make_source(cfg: MissionConfig, grid: GeoGrid, scenario: Scenario) -> DetectionSource:
     from onboard.perception.detections import SimSensorSource
     from onboard.perception.udp_source import UdpDetectionSource
 

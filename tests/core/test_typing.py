@@ -25,6 +25,7 @@ TYPED = (
     "onboard/planners/info_surfing.py",
     "onboard/planners/lawnmower.py",
     "onboard/planners/lookahead.py",
+    "onboard/runtime/assemble.py",
     "onboard/runtime/board_status.py",
     "onboard/runtime/gcs_report.py",
     "onboard/runtime/map_render.py",
