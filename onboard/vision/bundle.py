@@ -40,7 +40,7 @@ import math
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import yaml
@@ -74,7 +74,7 @@ def _require(cond: bool, where: str, msg: str) -> None:
 
 def _mapping(data: Any, where: str) -> dict[str, Any]:
     _require(isinstance(data, dict), where, f"expected a mapping, got {type(data).__name__}")
-    return data
+    return cast("dict[str, Any]", data)  # a dict: checked just above
 
 
 @dataclass(frozen=True)
@@ -231,7 +231,8 @@ class BundleManifest:
             "manifest",
             f"unsupported format_version {data.get('format_version')!r}",
         )
-        model = _mapping(data.get("model"), "manifest model")
+        # raw YAML values, as `data`'s: BundleManifest.__post_init__ checks them
+        model: Any = _mapping(data.get("model"), "manifest model")
         files = data.get("files")
         _require(isinstance(files, list) and bool(files), "manifest", "files must be a non-empty list")
         try:

@@ -38,8 +38,9 @@ def read_safetensors(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, str
         raise UserError(f"{path}: not a valid safetensors file ({exc})") from exc
 
 
-def read_torch_tensors(path: Path):
-    """torch.load(weights_only=True): tensors and plain containers only, never arbitrary objects.
+def read_torch_tensors(path: Path) -> object:
+    """torch.load(weights_only=True): tensors and plain containers only, never arbitrary objects
+    (whatever the file holds: callers check its shape, e.g. a dict of tensors).
 
     A pickle that needs more is refused in one line naming what it asked for (torch's own advice
     to set weights_only=False is not passed on); nothing in the file is executed.

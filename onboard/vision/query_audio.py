@@ -19,11 +19,17 @@ checkpoints; reference section 2: mono, 48 kHz, 10 s repeat-pad) without transfo
 from __future__ import annotations
 
 import wave
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from onboard.errors import UserError
+
+if TYPE_CHECKING:
+    from onboard.vision.query_bundle import QueryBundle
 
 SAMPLE_RATE = 48_000
 MAX_SECONDS = 10
@@ -33,11 +39,11 @@ CHUNK_FRAMES = MAX_SAMPLES // HOP + 1  # 1001
 AUDIO_INPUT, AUDIO_OUTPUT = "input_features", "audio_embeds"
 
 
-def _hz_to_mel_htk(f):
+def _hz_to_mel_htk(f: npt.ArrayLike) -> np.ndarray:
     return 2595.0 * np.log10(1.0 + np.asarray(f, dtype=np.float64) / 700.0)
 
 
-def _mel_to_hz_htk(m):
+def _mel_to_hz_htk(m: npt.ArrayLike) -> np.ndarray:
     return 700.0 * (10.0 ** (np.asarray(m, dtype=np.float64) / 2595.0) - 1.0)
 
 
@@ -65,7 +71,8 @@ def log_mel(waveform: np.ndarray) -> np.ndarray:
     idx = np.arange(N_FFT)[None, :] + HOP * np.arange(frames)[:, None]
     power = np.abs(np.fft.rfft(x[idx] * _WINDOW, n=N_FFT, axis=1)) ** 2  # (frames, 513)
     mel = np.maximum(1e-10, power @ _FILTERS)
-    return 10.0 * np.log10(mel)
+    db: np.ndarray = 10.0 * np.log10(mel)  # numpy's ufuncs return Any
+    return db
 
 
 def _shrink(mel: np.ndarray, frames: int) -> np.ndarray:
@@ -77,7 +84,8 @@ def _shrink(mel: np.ndarray, frames: int) -> np.ndarray:
     lo = np.floor(pos).astype(np.int64)
     hi = np.minimum(lo + 1, n - 1)
     w = (pos - lo)[:, None]
-    return mel[lo] * (1 - w) + mel[hi] * w
+    shrunk: np.ndarray = mel[lo] * (1 - w) + mel[hi] * w
+    return shrunk
 
 
 def clap_features(waveform: np.ndarray, seed: int = 0) -> np.ndarray:
@@ -112,6 +120,7 @@ def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
             raw = w.readframes(n)
     except (OSError, EOFError, wave.Error) as exc:
         raise UserError(f"{path}: not a readable PCM WAV file ({exc})") from None
+    data: np.ndarray
     if width == 3:
         b = np.frombuffer(raw, np.uint8).reshape(-1, 3)
         data = (
@@ -134,7 +143,12 @@ def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
 class SoundQueryEncoder:
     """A CLAP audio tower ONNX session: waveform -> 512-d L2-normalised query embedding."""
 
-    def __init__(self, bundle, providers=("CPUExecutionProvider",), threads: int | None = None) -> None:
+    def __init__(
+        self,
+        bundle: QueryBundle,
+        providers: Sequence[str] = ("CPUExecutionProvider",),
+        threads: int | None = None,
+    ) -> None:
         from onboard.vision.encoder import open_session
 
         if bundle.kind != "sound":
@@ -160,4 +174,5 @@ def _unit(vec: np.ndarray, dim: int) -> np.ndarray:
     vec = np.asarray(vec, dtype=np.float64).reshape(-1)
     if vec.shape != (dim,) or not np.all(np.isfinite(vec)) or not np.linalg.norm(vec) > 0:
         raise UserError(f"query encoder produced a bad embedding (shape {vec.shape}, expected ({dim},))")
-    return (vec / np.linalg.norm(vec)).astype(np.float32)
+    unit: np.ndarray = (vec / np.linalg.norm(vec)).astype(np.float32)
+    return unit

@@ -13,7 +13,9 @@ Both return 512-d L2-normalised embeddings.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,6 +25,9 @@ from onboard.errors import UserError
 from onboard.vision.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from onboard.vision.query_audio import _unit
 from onboard.vision.query_tokenizer import ClipTokenizer
+
+if TYPE_CHECKING:
+    from onboard.vision.query_bundle import QueryBundle
 
 IMAGE_INPUT, IMAGE_OUTPUT = "pixels", "image_embeds"
 TEXT_INPUT, TEXT_OUTPUT = "tokens", "text_embeds"
@@ -61,7 +66,12 @@ def read_image(path: str | Path) -> np.ndarray:
 class _Tower:
     role = ""
 
-    def __init__(self, bundle, providers=("CPUExecutionProvider",), threads: int | None = None) -> None:
+    def __init__(
+        self,
+        bundle: QueryBundle,
+        providers: Sequence[str] = ("CPUExecutionProvider",),
+        threads: int | None = None,
+    ) -> None:
         from onboard.vision.encoder import open_session
 
         if bundle.kind != "image+text":
@@ -88,7 +98,12 @@ class ImageQueryEncoder(_Tower):
 class TextQueryEncoder(_Tower):
     role = "text_encoder"
 
-    def __init__(self, bundle, providers=("CPUExecutionProvider",), threads: int | None = None) -> None:
+    def __init__(
+        self,
+        bundle: QueryBundle,
+        providers: Sequence[str] = ("CPUExecutionProvider",),
+        threads: int | None = None,
+    ) -> None:
         super().__init__(bundle, providers, threads)
         context = int(bundle.preprocessing.get("context_length", 77))
         self.tokenizer = ClipTokenizer.from_vocab(bundle.path("tokenizer_vocab"), context)

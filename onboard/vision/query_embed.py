@@ -7,6 +7,7 @@ and the CLI: picks the encoder from the query bundle's kind.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,8 @@ QUERY_KINDS = ("sound", "image", "text")
 
 
 def embed_query(bundle_dir: str | Path, kind: str, value: str | Path, seed: int = 0,
-                providers=("CPUExecutionProvider",), threads: int | None = None) -> np.ndarray:  # fmt: skip
+                providers: Sequence[str] = ("CPUExecutionProvider",),
+                threads: int | None = None) -> np.ndarray:  # fmt: skip
     if kind not in QUERY_KINDS:
         raise UserError(f"query kind {kind!r} not one of {', '.join(QUERY_KINDS)}")
     bundle = load_query_bundle(bundle_dir)

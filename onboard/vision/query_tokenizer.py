@@ -21,6 +21,7 @@ import html
 import re
 import unicodedata
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -92,7 +93,7 @@ class ClipTokenizer:
             raise UserError(
                 f"{path}: not a CLIP BPE merges file (need 'a b' merge lines after a header line)"
             )
-        return cls(merges, context_length)
+        return cls(cast("list[tuple[str, str]]", merges), context_length)  # pairs: checked just above
 
     def bpe(self, token: str) -> str:
         if token in self.cache:
