@@ -29,15 +29,24 @@ import secrets
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import cv2
 import numpy as np
 
-from onboard.config import LiveMapConfig
+from onboard.config import LiveMapConfig, MissionConfig
+from onboard.core.episode import Cell
+from onboard.core.grid import GeoGrid
 from onboard.errors import UserError
 from onboard.runtime.gcs_report import PREFIX, Progress, follow
 from onboard.runtime.map_render import colour_map
 from onboard.runtime.run_dir import MAP_GLOB, RunDir
+
+if TYPE_CHECKING:  # aiohttp is imported in the server's thread, when it starts
+    from aiohttp import web
+    from aiohttp.typedefs import Handler, Middleware
+
+    from onboard.runtime.mission import MissionParts
 
 PAGE = Path(__file__).with_name("live_map_page.html")
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
@@ -54,18 +63,21 @@ def map_png(values: np.ndarray) -> bytes:
     rgb = colour_map(np.asarray(values, dtype=np.float64))
     bgra = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGRA)
     bgra[..., 3] = MAP_ALPHA
-    return cv2.imencode(".png", bgra)[1].tobytes()
+    png: bytes = cv2.imencode(".png", bgra)[1].tobytes()
+    return png
 
 
 class LiveMapState:
     """What the page shows, built from the mission's records (runs on the server's loop)."""
 
-    def __init__(self, grid, out_dir: Path, name: str, budget: int, start_cell: tuple[int, int]) -> None:
+    def __init__(
+        self, grid: GeoGrid, out_dir: Path, name: str, budget: int, start_cell: tuple[int, int]
+    ) -> None:
         self.grid, self.run_dir = grid, RunDir(out_dir)
         self.maps_dir = self.run_dir.maps
         self.progress = Progress(name=name, budget=budget)
-        row, col = grid.cell_to_pixel(tuple(start_cell))
-        self.doc: dict = {
+        row, col = grid.cell_to_pixel(cast(Cell, tuple(start_cell)))
+        self.doc: dict[str, Any] = {
             "mission": name, "budget": budget, "step": 0, "found": 0, "battery_pct": None,
             "status": "waiting for the mission", "map_version": 0, "map_step": None, "maps_applied": 0,
             "fallbacks": 0, "track": [], "vehicle": None, "start": self._xy_px(row, col), "detections": [],
@@ -78,12 +90,12 @@ class LiveMapState:
         n = float(self.grid.frame_px)
         return [round(col / n, 5), round(row / n, 5)]
 
-    def _xy(self, lat, lon) -> list[float] | None:
+    def _xy(self, lat: float | None, lon: float | None) -> list[float] | None:
         if lat is None or lon is None:
             return None
         return self._xy_px(*self.grid.latlon_to_pixel(float(lat), float(lon)))
 
-    def apply(self, rec: dict) -> bool:
+    def apply(self, rec: dict[str, Any]) -> bool:
         """Take one record; True if the page should be updated."""
         d, ev = self.doc, rec.get("event")
         lines = follow(self.progress, rec)
@@ -155,8 +167,8 @@ class LiveMapState:
 
 
 class LiveMapServer:
-    def __init__(self, cfg: LiveMapConfig, grid, satellite_rgb: np.ndarray | None, out_dir: Path, name: str,
-                 budget: int, start_cell: tuple[int, int]) -> None:  # fmt: skip
+    def __init__(self, cfg: LiveMapConfig, grid: GeoGrid, satellite_rgb: np.ndarray | None, out_dir: Path,
+                 name: str, budget: int, start_cell: tuple[int, int]) -> None:  # fmt: skip
         self.cfg = cfg
         self.token = cfg.token or (None if cfg.host in LOOPBACK else secrets.token_urlsafe(16))
         self.state = LiveMapState(grid, out_dir, name, budget, start_cell)
@@ -166,16 +178,16 @@ class LiveMapServer:
             else np.zeros((grid.frame_px, grid.frame_px, 3), np.uint8)
         )
         bgr = cv2.cvtColor(np.ascontiguousarray(tile), cv2.COLOR_RGB2BGR)
-        self._tile_png = cv2.imencode(".png", bgr)[1].tobytes()
+        self._tile_png: bytes = cv2.imencode(".png", bgr)[1].tobytes()
         self._page = PAGE.read_text(encoding="utf-8")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: OSError | None = None
         self._stopping: asyncio.Event | None = None
-        self._clients: set = set()
+        self._clients: set[web.WebSocketResponse] = set()
         self._last_broadcast = 0.0
-        self._broadcast_handle = None
+        self._broadcast_handle: asyncio.TimerHandle | None = None
         self.port: int | None = None
         self.records = 0  # records taken (for tests and the terminal)
 
@@ -207,7 +219,8 @@ class LiveMapServer:
         loop, thread = self._loop, self._thread
         if loop is not None and thread is not None:
             with contextlib.suppress(RuntimeError):  # loop already closed
-                loop.call_soon_threadsafe(self._stopping.set)
+                # _main sets _stopping before the loop gets to anything else
+                loop.call_soon_threadsafe(cast(asyncio.Event, self._stopping).set)
             thread.join(10.0)
         self._thread = None
 
@@ -219,7 +232,7 @@ class LiveMapServer:
         self.stop()
 
     # ----- EventLog sink (mission loop) -----
-    def __call__(self, record: dict) -> None:
+    def __call__(self, record: dict[str, Any]) -> None:
         loop = self._loop
         if loop is None or loop.is_closed():
             return
@@ -273,7 +286,7 @@ class LiveMapServer:
             if self.state.map_pending and self.state.load_map():
                 self._schedule_broadcast()
 
-    def _take(self, record: dict) -> None:
+    def _take(self, record: dict[str, Any]) -> None:
         self.records += 1
         if self.state.apply(record):
             self._schedule_broadcast()
@@ -282,7 +295,8 @@ class LiveMapServer:
         if self._broadcast_handle is not None:
             return  # one is already due
         wait = max(0.0, self._last_broadcast + BROADCAST_MIN_S - time.monotonic())
-        self._broadcast_handle = self._loop.call_later(wait, self._broadcast)
+        loop = cast(asyncio.AbstractEventLoop, self._loop)  # runs on the server's loop, so it is set
+        self._broadcast_handle = loop.call_later(wait, self._broadcast)
 
     def _broadcast(self) -> None:
         self._broadcast_handle = None
@@ -291,7 +305,7 @@ class LiveMapServer:
         for ws in list(self._clients):
             asyncio.ensure_future(self._send(ws, data))
 
-    async def _send(self, ws, data: str) -> None:
+    async def _send(self, ws: web.WebSocketResponse, data: str) -> None:
         try:
             await asyncio.wait_for(ws.send_str(data), SEND_TIMEOUT_S)
         except Exception:  # a slow or gone browser: drop it, it reconnects
@@ -299,34 +313,34 @@ class LiveMapServer:
             await ws.close()
 
     # ----- HTTP (GET only) -----
-    def _token_ok(self, request) -> bool:
+    def _token_ok(self, request: web.Request) -> bool:
         if self.token is None:
             return True
         given = request.query.get("token", "")
         return hmac.compare_digest(given.encode(), self.token.encode())
 
-    def _auth_middleware(self):
+    def _auth_middleware(self) -> Middleware:
         from aiohttp import web
 
         @web.middleware
-        async def auth(request, handler):
+        async def auth(request: web.Request, handler: Handler) -> web.StreamResponse:
             if not self._token_ok(request):
                 return web.Response(status=403, text="live map: token required (?token=...)\n")
             return await handler(request)
 
         return auth
 
-    async def _index(self, request):
+    async def _index(self, request: web.Request) -> web.Response:
         from aiohttp import web
 
         return web.Response(text=self._page, content_type="text/html", headers={"Cache-Control": "no-store"})
 
-    async def _tile(self, request):
+    async def _tile(self, request: web.Request) -> web.Response:
         from aiohttp import web
 
         return web.Response(body=self._tile_png, content_type="image/png")
 
-    async def _map(self, request):
+    async def _map(self, request: web.Request) -> web.Response:
         from aiohttp import web
 
         if self.state.map_png is None:
@@ -335,12 +349,12 @@ class LiveMapServer:
             body=self.state.map_png, content_type="image/png", headers={"Cache-Control": "no-store"}
         )
 
-    async def _state(self, request):
+    async def _state(self, request: web.Request) -> web.Response:
         from aiohttp import web
 
         return web.json_response(self.state.doc)
 
-    async def _ws(self, request):
+    async def _ws(self, request: web.Request) -> web.WebSocketResponse:
         from aiohttp import web
 
         ws = web.WebSocketResponse(heartbeat=10.0)
@@ -355,7 +369,7 @@ class LiveMapServer:
         return ws
 
 
-def serve_live_map(cfg, parts, out_dir: Path) -> LiveMapServer | None:
+def serve_live_map(cfg: MissionConfig, parts: MissionParts, out_dir: Path) -> LiveMapServer | None:
     """Start the live map if the mission asks for it (live_map.enabled, --live-map); None if not."""
     if not cfg.live_map.enabled:
         return None
