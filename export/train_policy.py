@@ -15,6 +15,10 @@ Checkpoints (`OUT/checkpoint/`, safetensors + JSON, never pickles): the weights,
 the step and the log; `--resume` continues from them (collected data is kept in OUT/data_*.npz).
 At the end: OUT/policy.safetensors, OUT/policy.onnx (+ parity.json), OUT/training_log.json and
 OUT/rl_training_curve.png.
+
+Why one module of ~450 lines: collection, the DAgger rounds, checkpoint/resume and the command
+line are one procedure over the same settings, data files and log; the model (onboard/planners/
+attention_policy.py) and the ONNX export with its parity check (export/policy_onnx.py) are apart.
 """
 
 from __future__ import annotations
