@@ -15,6 +15,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -29,7 +30,7 @@ SPLITS = {"val_in": "search_val_in.json", "val_out": "search_val_out.json"}
 GT_DIR = "gt_maps_with_targets"
 
 
-def find_data_dir(explicit: str | os.PathLike | None = None) -> Path:
+def find_data_dir(explicit: str | os.PathLike[str] | None = None) -> Path:
     """The AVS-Bench folder: --data, $SEARCHTTA_AVS_BENCH, or shared/data/avs-bench beside the repo."""
     candidates = []
     if explicit:
@@ -51,7 +52,7 @@ def find_data_dir(explicit: str | os.PathLike | None = None) -> Path:
     )
 
 
-def _load_json(path: Path):
+def _load_json(path: Path) -> object:  # whatever the JSON holds: callers check its shape
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
@@ -81,7 +82,7 @@ class Episode:
     gt_path: str | None = None  # avs-gt only: the PNG holding map + targets
 
 
-def load_target_set(data_dir: Path, split: str) -> list[dict]:
+def load_target_set(data_dir: Path, split: str) -> list[dict[str, Any]]:
     if split not in SPLITS:
         raise UserError(f"unknown split {split!r} for avs-bench; choose one of {', '.join(SPLITS)}")
     path = data_dir / SPLITS[split]

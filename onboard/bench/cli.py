@@ -8,9 +8,11 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich.console import Console
@@ -22,6 +24,10 @@ from onboard.core.metrics import BENCH_FIGURES, EpisodeMetrics, aggregate
 from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
 from onboard.errors import UserError
 from onboard.planners import PLANNERS
+
+if TYPE_CHECKING:
+    from onboard.bench.avs import Episode
+    from onboard.bench.synth_suite import SynthJob
 
 HELP = """\
 Suites:
@@ -46,7 +52,7 @@ examples:
 DEFAULT_SCOPE = {"reference": "full", "onboard": "mlp", "habitat": "head"}
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "bench",
         help="run a benchmark suite (AVS-Bench, ground-truth maps, SynthAVS)",
@@ -145,7 +151,7 @@ def _init_worker(opts: BenchOptions) -> None:
     torch.set_num_threads(1)
 
 
-def _work(ep) -> tuple[int, EpisodeMetrics]:
+def _work(ep: Episode | SynthJob) -> tuple[int, EpisodeMetrics]:
     assert _OPTS is not None
     return ep.index, run_one(ep, _OPTS)
 
@@ -157,13 +163,13 @@ def run_bench(
     quiet: bool = False,
     backend: str = "local",
     address: str | None = None,
-) -> tuple[dict, list]:
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     if backend not in ("local", "ray"):
         raise UserError(f"--backend must be local or ray, got {backend!r}")
     if address is not None and backend != "ray":
         raise UserError("--address names a Ray cluster: it needs --backend ray")
     validate(opts)
-    eps = episodes(opts)
+    eps: Sequence[Episode | SynthJob] = episodes(opts)
     if limit is not None:
         if limit <= 0:
             raise UserError(f"--episodes must be positive, got {limit}")
@@ -202,7 +208,7 @@ def run_bench(
                     progress.advance(task)
     wall = time.perf_counter() - t0
     ordered = [results[ep.index] for ep in eps]
-    summary = {
+    summary: dict[str, Any] = {
         "suite": opts.suite,
         "split": opts.split,
         "planner": opts.planner,
@@ -228,13 +234,13 @@ def run_bench(
     return summary, rows
 
 
-def _fmt(v) -> str:
+def _fmt(v: object) -> str:
     if v is None:
         return "-"
     return f"{v:.2f}" if isinstance(v, float) else str(v)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     split = args.split or (SUITES[args.suite]["default_split"] if args.suite in SUITES else "")
     opts = BenchOptions(
         suite=args.suite,

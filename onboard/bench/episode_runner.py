@@ -20,7 +20,7 @@ Adapter = Callable[[EpisodeState], "np.ndarray | None"]
 
 
 def run_episode(
-    targets,
+    targets: np.ndarray,
     start: Cell,
     budget: int,
     planner: Planner,

@@ -15,17 +15,38 @@ difference (did adaptation bring the map nearer the ground truth in this arm?).
 
 from __future__ import annotations
 
+import argparse
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
 from onboard.core.metrics import EpisodeMetrics
 
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from onboard.bench.suites import BenchOptions
+
 Z95 = 1.959964
+# cli.run_bench(opts, limit, workers, quiet, backend, address) -> (summary, per-episode rows)
+RunBench = Callable[
+    ["BenchOptions", "int | None", "int | None", bool, str, "str | None"],
+    "tuple[dict[str, Any], list[dict[str, Any]]]",
+]
 
 
-def mean_ci(diff: Sequence[float]) -> dict:
+class MeanCI(TypedDict):
+    mean: float | None  # None: no finite difference
+    ci_low: float | None
+    ci_high: float | None
+    n: int
+    higher: int  # episodes whose figure went up (arm > baseline)
+    lower: int
+
+
+def mean_ci(diff: Sequence[float | None] | np.ndarray) -> MeanCI:
     """Mean and 95 % normal-approximation interval of paired differences."""
     d = np.asarray([x for x in diff if x is not None and not math.isnan(x)], dtype=float)
     if d.size == 0:
@@ -43,7 +64,7 @@ def bottom_indices(quality: np.ndarray, frac: float) -> np.ndarray:
     return ok[np.argsort(quality[ok], kind="stable")[:k]]
 
 
-def paired_report(arm: Sequence[EpisodeMetrics], base: Sequence[EpisodeMetrics]) -> dict:
+def paired_report(arm: Sequence[EpisodeMetrics], base: Sequence[EpisodeMetrics]) -> dict[str, Any]:
     """Paired differences arm - baseline per figure (found in points, RMSE in map units)."""
     if len(arm) != len(base) or not arm:
         raise ValueError(f"paired arms need the same episodes, got {len(arm)} and {len(base)}")
@@ -53,7 +74,7 @@ def paired_report(arm: Sequence[EpisodeMetrics], base: Sequence[EpisodeMetrics])
     qa = np.array([np.nan if m.map_quality is None else m.map_quality for m in arm])
     if not np.allclose(q, qa, equal_nan=True):
         raise ValueError("paired arms have different initial maps: not the same episodes")
-    out = {"episodes": len(arm), "found_pct": mean_ci(found_a - found_b)}
+    out: dict[str, Any] = {"episodes": len(arm), "found_pct": mean_ci(found_a - found_b)}
     for key, frac in (("found_pct_bot5", 0.05), ("found_pct_bot2", 0.02)):
         idx = bottom_indices(q, frac) if np.any(~np.isnan(q)) else np.zeros(0, int)
         out[key] = mean_ci(found_a[idx] - found_b[idx])
@@ -69,14 +90,15 @@ def paired_report(arm: Sequence[EpisodeMetrics], base: Sequence[EpisodeMetrics])
     return out
 
 
-def format_ci(entry: dict, digits: int = 2) -> str:
-    if entry["mean"] is None:
+def format_ci(entry: MeanCI, digits: int = 2) -> str:
+    mean, low, high = entry["mean"], entry["ci_low"], entry["ci_high"]
+    if mean is None or low is None or high is None:  # mean_ci sets all three, or none
         return "-"
-    half = (entry["ci_high"] - entry["ci_low"]) / 2 if entry["n"] > 1 else float("nan")
-    return f"{entry['mean']:+.{digits}f} +- {half:.{digits}f}"
+    half = (high - low) / 2 if entry["n"] > 1 else float("nan")
+    return f"{mean:+.{digits}f} +- {half:.{digits}f}"
 
 
-def baseline_options(opts, baseline: str):
+def baseline_options(opts: BenchOptions, baseline: str) -> BenchOptions:
     """The baseline arm's options: the same episodes, planner, detector and seeds; only the TTA differs."""
     import copy
 
@@ -93,14 +115,21 @@ def baseline_options(opts, baseline: str):
     return base
 
 
-def arm_label(opts) -> str:
+def arm_label(opts: BenchOptions) -> str:
     if not opts.tta:
         return "no TTA"
     mode = opts.extra.get("tta_mode", "onboard")
     return f"TTA {mode}" + (f" ({opts.tta_scope})" if mode != "habitat" else "")
 
 
-def run_baseline(summary: dict, rows: list, opts, args, run_bench, console) -> None:
+def run_baseline(
+    summary: dict[str, Any],
+    rows: list[dict[str, Any]],
+    opts: BenchOptions,
+    args: argparse.Namespace,
+    run_bench: RunBench,
+    console: Console,
+) -> None:
     """Fly the baseline arm on the same episodes; add its summary and the paired report to
     `summary` (keys baseline, paired), write its episodes to <json>.baseline.csv, print the table."""
     from dataclasses import fields
@@ -152,7 +181,7 @@ def run_baseline(summary: dict, rows: list, opts, args, run_bench, console) -> N
     console.print(table)
 
 
-def _fmt(v) -> str:
+def _fmt(v: object) -> str:
     if v is None:
         return "-"
     return (

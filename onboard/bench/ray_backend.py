@@ -20,15 +20,27 @@ import contextlib
 import logging
 import os
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 from onboard.errors import UserError
+
+if TYPE_CHECKING:
+    from ray import ObjectRef
+
+    from onboard.bench.avs import Episode
+    from onboard.bench.suites import BenchOptions
+    from onboard.bench.synth_suite import SynthJob
+    from onboard.core.metrics import EpisodeMetrics
+
+    ChunkResult = list[tuple[int, EpisodeMetrics]]  # (episode index, its metrics) per episode
 
 _LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": a single-machine instance on loopback
 _THREADS_SET = False
 
 
-def _import_ray():
+def _import_ray() -> ModuleType:
     try:
         import ray
     except ImportError:
@@ -38,7 +50,7 @@ def _import_ray():
     return ray
 
 
-def _run_chunk(opts, chunk) -> list:
+def _run_chunk(opts: BenchOptions, chunk: Sequence[Episode | SynthJob]) -> ChunkResult:
     """Ray task body: run episodes in this worker process, one torch thread (as the local pool)."""
     global _THREADS_SET
     if not _THREADS_SET:
@@ -65,7 +77,7 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
         raise UserError(f"cannot reach the Ray cluster at {address}: {reason}") from None
 
 
-def _connect(ray, address: str | None, workers: int | None) -> bool:
+def _connect(ray: ModuleType, address: str | None, workers: int | None) -> bool:
     """Initialise Ray; True when this call started it (then the caller shuts it down)."""
     if ray.is_initialized():  # a caller's own ray.init(...): use it as it is
         return False
@@ -92,18 +104,18 @@ def _connect(ray, address: str | None, workers: int | None) -> bool:
     return True
 
 
-def _cancel(ray, pending: dict) -> None:
+def _cancel(ray: ModuleType, pending: dict[ObjectRef[ChunkResult], int]) -> None:
     for ref in pending:
         with contextlib.suppress(Exception):  # already finished or its worker gone: nothing to stop
             ray.cancel(ref, force=True)
 
 
 def run_ray(
-    opts,
-    eps: list,
+    opts: BenchOptions,
+    eps: Sequence[Episode | SynthJob],
     workers: int | None,
     address: str | None,
-    results: dict,
+    results: dict[int, EpisodeMetrics],
     advance: Callable[[int], None],
 ) -> int:
     """Run `eps` as Ray tasks into `results` (index -> EpisodeMetrics); returns the worker count."""
@@ -118,7 +130,7 @@ def run_ray(
         chunks = [eps[i : i + chunk] for i in range(0, len(eps), chunk)]
         task = ray.remote(num_cpus=1, max_retries=0)(_run_chunk)
         opts_ref = ray.put(opts)
-        pending: dict = {}
+        pending: dict[ObjectRef[ChunkResult], int] = {}
         todo = iter(chunks)
         try:
             while True:

@@ -7,6 +7,7 @@ whatever it needs (target sets, GT maps, models) lazily inside the worker.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, TypedDict, cast
 
 from onboard.bench.avs import (
     Episode,
@@ -21,6 +22,9 @@ from onboard.core.metrics import EpisodeMetrics
 from onboard.errors import UserError
 from onboard.planners import PLANNERS, make_planner
 
+if TYPE_CHECKING:
+    from onboard.bench.synth_suite import SynthJob
+
 
 @dataclass
 class BenchOptions:
@@ -33,10 +37,16 @@ class BenchOptions:
     tta_scope: str = "head"
     data_dir: str | None = None
     sensor_border: int = 2
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)  # suite-specific: model, TTA mode, detector...
 
 
-SUITES = {
+class SuiteSpec(TypedDict):
+    splits: tuple[str, ...]
+    default_split: str
+    maps: bool  # the suite has score maps (map-using planners can run)
+
+
+SUITES: dict[str, SuiteSpec] = {
     "avs-bench": {"splits": ("val_in", "val_out"), "default_split": "val_in", "maps": False},
     "avs-gt": {"splits": ("gt",), "default_split": "gt", "maps": True},
     "synth": {"splits": ("in", "out"), "default_split": "out", "maps": True},
@@ -64,7 +74,7 @@ def validate(opts: BenchOptions) -> None:
         raise UserError("--tta needs a model and its inputs: only --suite synth supports it")
 
 
-def episodes(opts: BenchOptions) -> list:
+def episodes(opts: BenchOptions) -> list[Episode] | list[SynthJob]:
     if opts.suite == "avs-bench":
         return avs_bench_episodes(find_data_dir(opts.data_dir), opts.split)
     if opts.suite == "avs-gt":
@@ -74,11 +84,11 @@ def episodes(opts: BenchOptions) -> list:
     return synth_episodes(opts)
 
 
-def run_one(ep, opts: BenchOptions) -> EpisodeMetrics:
+def run_one(ep: Episode | SynthJob, opts: BenchOptions) -> EpisodeMetrics:
     if opts.suite == "synth":
         from onboard.bench.synth_suite import run_synth_episode
 
-        return run_synth_episode(ep, opts)
+        return run_synth_episode(cast("SynthJob", ep), opts)  # synth_episodes' jobs
     assert isinstance(ep, Episode)
     planner = make_planner(opts.planner)
     targets, score_map = ep.targets, None

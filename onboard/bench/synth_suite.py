@@ -8,13 +8,15 @@ new map if it passes the guard. The onboard runtime runs the same engine asynchr
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from onboard.bench.episode_runner import run_episode
+from onboard.bench.episode_runner import Adapter, run_episode
 from onboard.core.grid import nearest_cell
 from onboard.core.metrics import EpisodeMetrics, steps_to_first
 from onboard.core.scoremap import planner_map_problem
@@ -22,6 +24,17 @@ from onboard.core.sppp import DEFAULT_TTA_MODE, should_trigger, tta_samples
 from onboard.errors import UserError
 from onboard.planners import make_planner
 from onboard.sim.synthavs.detector import DetectorModel, EpisodeDetector
+
+if TYPE_CHECKING:
+    from onboard.bench.suites import BenchOptions
+    from onboard.core.episode import EpisodeState
+    from onboard.sim.synthavs.episode import Episode
+    from onboard.vision.encoder import SatelliteEncoder
+    from onboard.vision.tta import TTAEngine
+    from onboard.vision.tta_onboard import HabitatTTA, OnboardTTA
+    from onboard.vision.vit import ClipVisionTransformer
+
+    Engine = TTAEngine | OnboardTTA | HabitatTTA  # what make_engine builds
 
 
 def default_model_dir() -> Path:
@@ -35,17 +48,18 @@ class SynthJob:
     split: str
 
 
-_CACHE: dict = {}
+# (model dir, full-scope key) -> (encoder, full model or None): the last one loaded in this process
+_CACHE: dict[tuple[object, str | None], tuple[SatelliteEncoder, ClipVisionTransformer | None]] = {}
 
 
-def synth_episodes(opts) -> list[SynthJob]:
+def synth_episodes(opts: BenchOptions) -> list[SynthJob]:
     from onboard.sim.synthavs import SPLIT_SIZES
 
     _model(opts)  # fail early (one line) on a missing / corrupt bundle, before forking workers
     return [SynthJob(i, f"{opts.split}-{i:04d}", opts.split) for i in range(SPLIT_SIZES[opts.split])]
 
 
-def _model(opts):
+def _model(opts: BenchOptions) -> tuple[SatelliteEncoder, ClipVisionTransformer | None]:
     """(encoder, full model or None) for this process, loaded once."""
     key = (opts.extra.get("model"), opts.tta_scope if opts.tta else None)
     if key not in _CACHE:
@@ -67,7 +81,7 @@ def _model(opts):
     return _CACHE[key]
 
 
-def detector_model(opts) -> DetectorModel:
+def detector_model(opts: BenchOptions) -> DetectorModel:
     """The bench's detector (--detector-recall / --detector-fp-rate); default the perfect sensor."""
     try:
         return DetectorModel(
@@ -78,7 +92,7 @@ def detector_model(opts) -> DetectorModel:
         raise UserError(str(exc)) from None
 
 
-def run_synth_episode(job: SynthJob, opts) -> EpisodeMetrics:
+def run_synth_episode(job: SynthJob, opts: BenchOptions) -> EpisodeMetrics:
     from onboard.sim.synthavs import generate_episode
     from onboard.sim.synthavs.episode import SPLIT_CODES
 
@@ -109,13 +123,15 @@ def run_synth_episode(job: SynthJob, opts) -> EpisodeMetrics:
     return metrics
 
 
-def _tta_engine(encoder, full, ep, opts):
+def _tta_engine(
+    encoder: SatelliteEncoder, full: ClipVisionTransformer | None, ep: Episode, opts: BenchOptions
+) -> Engine:
     import copy
 
     from onboard.vision.preprocess import preprocess_rgb
     from onboard.vision.tta_onboard import make_engine
 
-    kwargs = {}
+    kwargs: dict[str, Any] = {}
     if opts.tta_scope == "full" and opts.extra.get("tta_mode", DEFAULT_TTA_MODE) != "habitat":
         pre = encoder.bundle.manifest.preprocessing
         kwargs = {
@@ -135,18 +151,19 @@ def _tta_engine(encoder, full, ep, opts):
     )
 
 
-def _adapter(engine, detector: EpisodeDetector):
+def _adapter(engine: Engine | None, detector: EpisodeDetector) -> Adapter:
     """Called after every step: the detector reports on the new cell (the start cell on the first
     call), and on a trigger the engine adapts on every sample so far. The perfect detector's counts
     are the episode's own (new targets per step); otherwise the confidence-weighted reports."""
     last = {"step": 0}
 
-    def adapt(state) -> np.ndarray | None:
+    def adapt(state: EpisodeState) -> np.ndarray | None:
         while len(detector.true_per_step) < len(state.trajectory):
             detector.observe(state.trajectory[len(detector.true_per_step)])
         if engine is None:
             return None
         step = state.steps_taken
+        counts: Sequence[float]  # new targets per step, or the detector's confidence weights
         if detector.model.perfect:
             counts, reports = state.new_per_step, state.new_per_step[-1]
         else:
@@ -154,7 +171,10 @@ def _adapter(engine, detector: EpisodeDetector):
         if not should_trigger(step, reports, last["step"]):
             return None
         last["step"] = step
-        new_map = engine.update(tta_samples(state.trajectory, counts), step)
+        # core/sppp.tta_samples annotates its counts Sequence[int], but Sample counts are floats (its
+        # own Sample type): drop this ignore once onboard/core widens it (warn_unused_ignores says so)
+        samples = tta_samples(state.trajectory, counts)  # type: ignore[arg-type]
+        new_map = engine.update(samples, step)
         if new_map is None:  # the engine rejected its update: keep the current map
             return None
         return new_map if planner_map_problem(new_map, state.n) is None else None  # guard: keep the map

@@ -16,8 +16,10 @@ import itertools
 import json
 import math
 import os
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +27,12 @@ from onboard.bench.episode_runner import run_episode
 from onboard.core.grid import nearest_cell
 from onboard.planners.info_surfing import InformationSurfingPlanner
 from onboard.planners.lookahead import LookaheadPlanner
+
+if TYPE_CHECKING:
+    from onboard.vision.encoder import SatelliteEncoder
+
+# LookaheadPlanner keyword arguments: int or float values, as PARAMS converts each key
+Config = dict[str, Any]
 
 PARAMS = {
     "horizon": int,
@@ -38,7 +46,7 @@ PARAMS = {
 }
 
 
-def parse_grid(text: str) -> list[dict]:
+def parse_grid(text: str) -> list[Config]:
     """'horizon=8,12 width=32' -> every combination as keyword dicts."""
     axes = {}
     for part in text.split():
@@ -56,10 +64,10 @@ def paired_ci(diff: np.ndarray) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
-_ENCODER = None
+_ENCODER: SatelliteEncoder | None = None
 
 
-def _episode(job) -> list[float]:
+def _episode(job: tuple[str, int, int, int, list[Config]]) -> list[float]:
     global _ENCODER
     from onboard.bench.synth_suite import default_model_dir
     from onboard.sim.synthavs import generate_episode
@@ -81,7 +89,7 @@ def _episode(job) -> list[float]:
     return out
 
 
-def decision_latency(split: str, seed: int, episodes: int, budget: int, cfg: dict) -> dict:
+def decision_latency(split: str, seed: int, episodes: int, budget: int, cfg: Config) -> dict[str, float]:
     """Median / p95 of one next_cell call (this process, one thread) over whole episodes."""
     import time
 
@@ -109,7 +117,7 @@ def decision_latency(split: str, seed: int, episodes: int, budget: int, cfg: dic
             "max_ms": float(ms.max())}  # fmt: skip
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="out", choices=["in", "out"])
     p.add_argument("--seed", type=int, default=1, help="world seed of the tuning episodes (default 1)")
