@@ -11,7 +11,9 @@ The three use disjoint generator streams, so evaluation tiles are never training
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -91,7 +93,7 @@ def _prior_for(species: Species, rng: np.random.Generator) -> LandcoverPrior:
     river = rng.random() < (0.6 if needs_water else 0.25)
     urban = rng.random() < (0.95 if "urban" in species.habitat else 0.35)
     return LandcoverPrior(
-        land_bias=tuple(float(b) for b in bias),
+        land_bias=cast("tuple[float, float, float, float]", tuple(float(b) for b in bias)),  # size=4
         water_body=bool(water_body),
         river=bool(river),
         urban=bool(urban),
@@ -170,7 +172,9 @@ def generate_episode(split: str, index: int, seed: int = 0) -> Episode:
     expected = species.density * float(np.clip(np.sqrt(max(habitat_fraction, 1e-4) / 0.15), 0.5, 2.0))
     targets = _sample_targets(rng, intensity, expected)
     tile = render_tile(rng, lc)
-    start = tuple(int(v) for v in rng.integers(BORDER_PX, FRAME_PX - BORDER_PX, size=2))
+    start = cast(
+        "tuple[int, int]", tuple(int(v) for v in rng.integers(BORDER_PX, FRAME_PX - BORDER_PX, size=2))
+    )
     query = species.observe(rng)
     return Episode(
         split=split,
@@ -207,5 +211,5 @@ class SynthAVS:
             raise IndexError(f"episode {index} outside SynthAVS {self.split!r} of {self._size}")
         return generate_episode(self.split, index % self._size, self.seed)
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Episode]:
         return (self[i] for i in range(self._size))

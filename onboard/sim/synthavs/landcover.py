@@ -40,7 +40,7 @@ def smooth_noise(
     """
     finest = max(2.0, scale_px / 2 ** (octaves - 1))
     work = int(min(size, max(16, np.ceil(size * 4.0 / finest))))
-    field = np.zeros((work, work), np.float32)
+    field: np.ndarray = np.zeros((work, work), np.float32)
     amp, scale = 1.0, float(scale_px)
     for _ in range(octaves):
         n = max(2, int(round(size / scale)) + 1)
@@ -115,7 +115,8 @@ def _smooth_path(rng: np.random.Generator, size: int = TILE_PX) -> np.ndarray:
     normal = np.array([-(b - a)[1], (b - a)[0]]) / (np.linalg.norm(b - a) + 1e-9)
     lattice = rng.standard_normal(6) * size * 0.08
     wiggle = np.interp(np.linspace(0, 5, n), np.arange(6), lattice) * np.sin(np.pi * ts[:, 0])
-    return (line + wiggle[:, None] * normal[None]).astype(np.int32)
+    points: np.ndarray = (line + wiggle[:, None] * normal[None]).astype(np.int32)
+    return points
 
 
 def generate_landcover(rng: np.random.Generator, prior: LandcoverPrior, size: int = TILE_PX) -> Landcover:

@@ -61,7 +61,8 @@ _ROOF_PALETTE = np.array(
 
 def _hash_cells(a: np.ndarray, b: np.ndarray, salt: int, modulo: int) -> np.ndarray:
     h = (a.astype(np.int64) * 73856093) ^ (b.astype(np.int64) * 19349663) ^ np.int64(salt)
-    return (np.abs(h) % modulo).astype(np.int64)
+    cells: np.ndarray = (np.abs(h) % modulo).astype(np.int64)
+    return cells
 
 
 def _rotate(angle: float, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,7 +76,7 @@ def _cropland_rgb(rng: np.random.Generator, ys: np.ndarray, xs: np.ndarray) -> n
     fw, fh = rng.uniform(40, 90), rng.uniform(30, 70)
     pu, pv = np.floor(u / fw), np.floor(v / fh)
     salt = int(rng.integers(0, 2**31))
-    rgb = _CROP_PALETTE[_hash_cells(pu, pv, salt, len(_CROP_PALETTE))]
+    rgb: np.ndarray = _CROP_PALETTE[_hash_cells(pu, pv, salt, len(_CROP_PALETTE))]
     stripes = np.sin(u * np.float32(2 * np.pi / rng.uniform(3.0, 5.0)))
     margin = np.minimum(u - pu * fw, v - pv * fh) < 1.5  # hedges / tracks
     rgb *= ((1.0 + 0.06 * stripes) * (1.0 - 0.25 * margin))[:, None]
@@ -92,7 +93,7 @@ def _urban_rgb(rng: np.random.Generator, lc: Landcover, ys: np.ndarray, xs: np.n
     lot = block_px / float(rng.integers(3, 6))
     lu, lv = np.floor(u / lot), np.floor(v / lot)
     salt = int(rng.integers(0, 2**31))
-    rgb = _ROOF_PALETTE[_hash_cells(lu, lv, salt, len(_ROOF_PALETTE))]
+    rgb: np.ndarray = _ROOF_PALETTE[_hash_cells(lu, lv, salt, len(_ROOF_PALETTE))]
     gap = ((u - lu * lot) < 2.0) | ((v - lv * lot) < 2.0)
     yard = _hash_cells(lu, lv, salt + 1, 5) == 0
     rgb[gap | yard] = _YARD_RGB

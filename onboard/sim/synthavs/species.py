@@ -65,7 +65,7 @@ class Species:
 
     def suitability(self, classes: np.ndarray, edges: dict[str, np.ndarray]) -> np.ndarray:
         """(H, W) float32 habitat suitability in [0, 1] from a class map and edge masks."""
-        suit = self.class_weights()[classes]
+        suit: np.ndarray = self.class_weights()[classes]
         if self.edge is not None:
             suit = suit * ((1.0 - self.edge_weight) + self.edge_weight * edges[self.edge])
         return suit.astype(np.float32)
@@ -74,7 +74,8 @@ class Species:
         """One noisy ground-observation embedding (512-d, L2-normalised)."""
         noise = rng.standard_normal(EMBED_DIM).astype(np.float32) * (OBSERVATION_NOISE / np.sqrt(EMBED_DIM))
         q = self.prototype + noise
-        return (q / np.linalg.norm(q)).astype(np.float32)
+        unit: np.ndarray = (q / np.linalg.norm(q)).astype(np.float32)
+        return unit
 
 
 # (name, habitat, edge, edge_weight) per family. Out-domain combinations must not appear in-domain.
@@ -116,7 +117,8 @@ def feature_directions() -> np.ndarray:
     """(N_CLASSES + len(EDGE_NAMES), 512) orthonormal directions, one per habitat feature."""
     rng = np.random.default_rng(np.random.SeedSequence([WORLD_SEED, 1]))
     q, _ = np.linalg.qr(rng.standard_normal((EMBED_DIM, N_CLASSES + len(EDGE_NAMES))))
-    return q.T.astype(np.float32)
+    directions: np.ndarray = q.T.astype(np.float32)
+    return directions
 
 
 def _prototype(
@@ -131,14 +133,15 @@ def _prototype(
     v /= np.linalg.norm(v)
     own = rng.standard_normal(EMBED_DIM).astype(np.float32)
     v += SPECIES_SPREAD * own / np.linalg.norm(own)
-    return (v / np.linalg.norm(v)).astype(np.float32)
+    unit: np.ndarray = (v / np.linalg.norm(v)).astype(np.float32)
+    return unit
 
 
 @lru_cache(maxsize=1)
 def species_bank() -> tuple[Species, ...]:
     """All species, in-domain first; `id` is the index in this tuple."""
     rng = np.random.default_rng(np.random.SeedSequence([WORLD_SEED, 2]))
-    bank = []
+    bank: list[Species] = []
     for family, table in (("in", _IN_DOMAIN), ("out", _OUT_DOMAIN)):
         for name, habitat, edge, edge_weight in table:
             density = float(rng.uniform(6.0, 12.0))
