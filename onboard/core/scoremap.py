@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from onboard.core.grid import GRID_N
+
 LOGIT_SCALE = 1.0 / 0.07  # CLIP temperature used by the reference: 14.2857
 BLUR_KSIZE = (5, 5)
 COLLAPSED_RANGE = 1e-12  # below this max-min, min-max normalisation is undefined -> zeros
@@ -45,7 +47,7 @@ def patch_scores(
     return 1.0 / (1.0 + np.exp(-logits))
 
 
-def to_grid(scores: np.ndarray, grid: int = 24) -> np.ndarray:
+def to_grid(scores: np.ndarray, grid: int = GRID_N) -> np.ndarray:
     """Row-major (grid*grid,) -> (grid, grid); row = image y."""
     scores = np.asarray(scores, dtype=np.float64)
     if scores.shape != (grid * grid,):
@@ -130,7 +132,7 @@ class ScoreMap:
         cls,
         patch_embeddings: np.ndarray,
         query_embedding: np.ndarray,
-        grid: int = 24,
+        grid: int = GRID_N,
         logit_scale: float = LOGIT_SCALE,
     ) -> ScoreMap:
         return cls.from_probabilities(

@@ -58,6 +58,8 @@ def parse_detection_line(line: str, camera: CameraConfig) -> Detection:
             if not isinstance(cam, dict):
                 raise ValueError("camera must be an object")
             camera = CameraConfig(**{k: _finite(cam.get(k)) for k in ("fx", "fy", "cx", "cy")})
+            if not (camera.fx > 0 and camera.fy > 0):
+                raise ValueError("camera fx and fy must be > 0")
         roll, pitch, yaw = (_finite(pose.get(k, 0.0)) for k in ("roll_deg", "pitch_deg", "yaw_deg"))
         u, v = _finite(pixel[0]), _finite(pixel[1])
         at = {k: _finite(pose.get(k)) for k in ("lat", "lon", "rel_alt_m")}

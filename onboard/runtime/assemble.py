@@ -18,7 +18,7 @@ import numpy as np
 from onboard.clock import Clock, RealClock, SimClock
 from onboard.config import AreaConfig, MissionConfig
 from onboard.core.episode import Cell
-from onboard.core.grid import GeoBounds, GeoGrid, nearest_cell
+from onboard.core.grid import GRID_N, GeoBounds, GeoGrid, nearest_cell
 from onboard.core.sppp import Sample
 from onboard.device_profile import DeviceProfile
 from onboard.errors import UserError
@@ -78,8 +78,10 @@ def load_scenario(cfg: MissionConfig) -> Scenario:
     gt = None
     if cfg.gt_map is not None:
         gt = np.load(cfg.gt_map, allow_pickle=False)
-        if gt.shape != (24, 24) or not np.all(np.isfinite(gt)):
-            raise UserError(f"gt_map: {cfg.gt_map} must be a finite (24, 24) array, got {gt.shape}")
+        if gt.shape != (GRID_N, GRID_N) or not np.all(np.isfinite(gt)):
+            raise UserError(
+                f"gt_map: {cfg.gt_map} must be a finite ({GRID_N}, {GRID_N}) array, got {gt.shape}"
+            )
     return Scenario(rgb, bounds, None, targets, None, gt)
 
 
@@ -87,8 +89,10 @@ def read_rgb(path: Path) -> np.ndarray:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise UserError(f"area.image: cannot read {path} as an image (PNG, JPEG, TIFF ...)")
-    if min(bgr.shape[:2]) < 24:
-        raise UserError(f"area.image: {path} is {bgr.shape[1]}x{bgr.shape[0]} px, too small for a 24x24 grid")
+    if min(bgr.shape[:2]) < GRID_N:
+        raise UserError(
+            f"area.image: {path} is {bgr.shape[1]}x{bgr.shape[0]} px, too small for a {GRID_N}x{GRID_N} grid"
+        )
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 

@@ -25,6 +25,7 @@ from typing import TypeAlias
 
 import numpy as np
 
+from onboard.core.grid import GRID_N
 from onboard.core.scoremap import planner_map_problem
 from onboard.core.sppp import Sample, should_trigger
 from onboard.runtime.records import JsonDict
@@ -104,7 +105,7 @@ class TTAScheduler:
         deadline_s: float,
         log: Log,
         on_positive: bool = True,
-        n: int = 24,
+        n: int = GRID_N,
         last_submit_step: int = 0,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:

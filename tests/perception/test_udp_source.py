@@ -42,6 +42,9 @@ MALFORMED_LINES = [
     '{"t": 1, "conf": 0.9, "lat": 91, "lon": 2}',
     '{"t": 1, "conf": 0.9, "pixel": [1, 2]}',
     '{"t": 1, "conf": 0.9, "pixel": [640, 360], "pose": {"lat": 1, "lon": 2, "rel_alt_m": 30, "pitch_deg": 100}}',
+    # a camera with fx 0 used to raise ZeroDivisionError out of feed() and lose the datagram
+    '{"t": 1, "conf": 0.9, "pixel": [640, 360], "pose": {"lat": 1, "lon": 2, "rel_alt_m": 30},'
+    ' "camera": {"fx": 0, "fy": 1000, "cx": 640, "cy": 360}}',
 ]
 
 
