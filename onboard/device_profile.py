@@ -72,7 +72,7 @@ def load_profile(name_or_path: str | Path) -> DeviceProfile:
     )
     t.check_unknown()
     lat = s.sub("expected_latency_s")
-    latencies = {str(k): lat.num(str(k), lo=0.0) for k in lat.data}
+    latencies = {str(k): lat.num(str(k), lo=0.0, required=True) for k in lat.data}  # null: an error
     profile = DeviceProfile(
         name=s.text("name", required=True),
         execution_provider=s.text("execution_provider", "CPUExecutionProvider", choices=EXECUTION_PROVIDERS),

@@ -45,3 +45,10 @@ def test_unknown_budget_and_bad_budget_value_are_one_line_errors(tmp_path):
         load_profile(bad)
     bad.write_text("name: x\n")
     assert load_profile(bad).budgets == {} and load_profile(bad).latency_source == ""
+
+
+def test_a_null_expected_latency_is_an_error_naming_the_key(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text("name: x\nexpected_latency_s: {first_map: null}\n")
+    with pytest.raises(ConfigError, match="expected_latency_s.first_map"):
+        load_profile(str(p))
