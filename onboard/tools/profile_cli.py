@@ -20,13 +20,28 @@ import os
 import platform
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from onboard.errors import UserError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from onboard.core.sppp import Sample
+    from onboard.vision.bundle import ModelBundle
+    from onboard.vision.encoder import SatelliteEncoder
+    from onboard.vision.encoder_protocol import TorchHeadEncoder
+    from onboard.vision.profiling import Timing, TorchTrunkEncoder
+    from onboard.vision.tta import TTAEngine
+    from onboard.vision.vit import ClipVisionTransformer
+
+Say = Callable[[str], object]  # progress line sink (the console status)
 
 ARCHS = {"vit-l-14-336": "CLIP ViT-L/14 @ 336, 512-d projection (the Search-TTA satellite encoder)"}
 SCOPES = ("head", "last-k", "mlp", "full")  # onboard/vision/tta.py SCOPES (tests check they agree)
@@ -61,7 +76,7 @@ use its architecture with random weights. Slow procedures (over --slow-s seconds
 )
 
 
-def _architecture(args):
+def _architecture(args: argparse.Namespace) -> ClipVisionTransformer:
     from onboard.vision.vit import ClipVisionConfig, ClipVisionTransformer, init_weights
 
     if args.arch_config:
@@ -75,15 +90,17 @@ def _architecture(args):
     return init_weights(ClipVisionTransformer(cfg, split_block=split), seed=0)
 
 
-def _tiles(count: int):
+def _tiles(count: int) -> tuple[list[np.ndarray], np.ndarray]:
     from onboard.sim.synthavs.episode import generate_episode
 
     episodes = [generate_episode("out", i, seed=0) for i in range(max(1, count))]
     return [e.tile for e in episodes], episodes[0].query
 
 
-def _budget_checks(result: dict, budgets: dict[str, float], scope: str) -> dict:
-    checks = {}
+def _budget_checks(
+    result: dict[str, Any], budgets: dict[str, float], scope: str
+) -> dict[str, dict[str, Any]]:
+    checks: dict[str, dict[str, Any]] = {}
     for key, limit in budgets.items():
         field, kind = BUDGET_SOURCES[key]
         value = result.get(field)
@@ -94,14 +111,15 @@ def _budget_checks(result: dict, budgets: dict[str, float], scope: str) -> dict:
     return checks
 
 
-def planner_latencies(score_map, n: int, steps: int) -> dict[str, dict]:
+def planner_latencies(score_map: np.ndarray, n: int, steps: int) -> dict[str, dict[str, Any]]:
     """Median and p95 decision time of every registered planner, flying `steps` moves over the map
     (the runtime calls next_cell once per move, in its planner thread)."""
     from onboard.core.episode import EpisodeState
     from onboard.planners import PLANNERS, make_planner
+    from onboard.planners.base import Planner
     from onboard.vision.profiling import time_median
 
-    out: dict = {}
+    out: dict[str, dict[str, Any]] = {}
     for name in PLANNERS:
         try:
             planner = make_planner(name)
@@ -109,7 +127,11 @@ def planner_latencies(score_map, n: int, steps: int) -> dict[str, dict]:
             state = EpisodeState(targets=np.zeros((0, 2)), start=start, budget=10**6, n=n,
                                  connectivity=planner.connectivity)  # fmt: skip
             planner.reset(state, score_map, seed=0)
-            runs = time_median(lambda p=planner, st=state: st.step(p.next_cell(st)), steps).runs_s
+
+            def decide(p: Planner = planner, st: EpisodeState = state) -> None:
+                st.step(p.next_cell(st))
+
+            runs = time_median(decide, steps).runs_s
         except Exception as exc:  # noqa: BLE001 - e.g. a learned planner without its policy, or for another grid
             out[name] = {"unavailable": (str(exc).splitlines() or [type(exc).__name__])[0]}
             continue
@@ -128,7 +150,7 @@ def _amount(value: float, unit: str) -> str:
     return f"{value:.3g} {unit}"
 
 
-def verdict(profile: str, budgets: dict, scope: str) -> str:
+def verdict(profile: str, budgets: dict[str, dict[str, Any]], scope: str) -> str:
     """One line: every budget of the profile that was checked, measured against its limit, with units."""
     if not budgets:
         return f"profile {profile} sets no budgets: nothing was checked (budgets: in the profile, docs/profiles.md)"
@@ -150,7 +172,14 @@ def verdict(profile: str, budgets: dict, scope: str) -> str:
     return f"profile {profile}: {head}: " + "; ".join(items)
 
 
-def _trunk_precisions(bundle, providers, ort, tiles, repeats, say) -> dict:
+def _trunk_precisions(
+    bundle: ModelBundle,
+    providers: Sequence[str],
+    ort: OrtOptions,
+    tiles: list[np.ndarray],
+    repeats: int,
+    say: Say,
+) -> dict[str, dict[str, Any]]:
     """Each trunk precision of the bundle: median run time and patch cosine vs the fp32 trunk."""
     from onboard.vision.bundle import HEAD_INPUT, HEAD_OUTPUT, TRUNK_INPUT, TRUNK_OUTPUT
     from onboard.vision.encoder import open_session
@@ -173,12 +202,14 @@ def _trunk_precisions(bundle, providers, ort, tiles, repeats, say) -> dict:
             patches[precision].append(head32.run([HEAD_OUTPUT], {HEAD_INPUT: tokens})[0][0])
         for _ in range(repeats):
             for precision, trunk in sessions.items():
-                runs[precision].extend(
-                    time_median(lambda px=px, s=trunk: s.run([TRUNK_OUTPUT], {TRUNK_INPUT: px}), 1).runs_s
-                )
-    out = {}
+
+                def run_trunk(px: np.ndarray = px, s: Any = trunk) -> object:  # s: an onnxruntime session
+                    return s.run([TRUNK_OUTPUT], {TRUNK_INPUT: px})
+
+                runs[precision].extend(time_median(run_trunk, 1).runs_s)
+    out: dict[str, dict[str, Any]] = {}
     for precision in wanted:
-        entry = {"median_s": float(np.median(runs[precision])), "runs": len(runs[precision]),
+        entry: dict[str, Any] = {"median_s": float(np.median(runs[precision])), "runs": len(runs[precision]),
                  "file": bundle.path("trunk", precision).name}  # fmt: skip
         if precision != "fp32":
             lo, mean = cosine_stats(np.concatenate(patches["fp32"]), np.concatenate(patches[precision]))
@@ -187,14 +218,21 @@ def _trunk_precisions(bundle, providers, ort, tiles, repeats, say) -> dict:
     return out
 
 
-def _regen_time(engine, repeats: int) -> float:
+def _regen_time(engine: TTAEngine, repeats: int) -> float:
     """Median time of the new map alone (the regeneration part of an update), adapted weights as left."""
     from onboard.vision.profiling import time_median
 
     return time_median(engine.map_scores, repeats, warmup=1).median_s
 
 
-def _precision_check(encoder, query, engine, samples, step: int, args) -> dict:
+def _precision_check(
+    encoder: TorchHeadEncoder,
+    query: np.ndarray,
+    engine: TTAEngine,
+    samples: Sequence[Sample],
+    step: int,
+    args: argparse.Namespace,
+) -> dict[str, Any]:
     """The profile scope's update at fp32 beside its low-precision run: time and new-map difference."""
     from onboard.vision.profiling import time_median
     from onboard.vision.tta import TTAEngine
@@ -207,7 +245,15 @@ def _precision_check(encoder, query, engine, samples, step: int, args) -> dict:
             "planner_map_corr": float(np.corrcoef(a.ravel(), b.ravel())[0, 1])}  # fmt: skip
 
 
-def _first_maps(bundle, providers, ort, tiles, query, repeats, say) -> dict:
+def _first_maps(
+    bundle: ModelBundle,
+    providers: Sequence[str],
+    ort: OrtOptions,
+    tiles: list[np.ndarray],
+    query: np.ndarray,
+    repeats: int,
+    say: Say,
+) -> dict[str, dict[str, Any]]:
     """First score map (trunk + head + map, SatelliteEncoder as a mission builds it) per trunk
     precision of the bundle, interleaved run by run so load changes hit them alike."""
 
@@ -236,7 +282,7 @@ print("PROBE " + json.dumps(runtime_probe(**json.loads(sys.argv[1]))))
 
 def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scope: str, tta_precision: str,
                   steps: int, positives: int, trunk_threads: int | None = None,
-                  spin: bool | None = None) -> dict:  # fmt: skip
+                  spin: bool | None = None) -> dict[str, Any]:  # fmt: skip
     """The runtime path alone, in a fresh process (what a mission holds): bundle, encoder at the
     profile's precision, first map, k-means regions, the TTA engine of the profile's scope and two
     updates, planner steps; its peak RSS and first-map time."""
@@ -282,14 +328,14 @@ class OrtOptions:
     trunk_threads: int
     spin: bool | None
 
-    def encoder(self, bundle, precision: str, providers):
+    def encoder(self, bundle: ModelBundle, precision: str, providers: Sequence[str]) -> SatelliteEncoder:
         from onboard.vision.encoder import SatelliteEncoder
 
         return SatelliteEncoder(bundle, precision, providers, intra_op_threads=self.threads,
                                 trunk_threads=self.trunk_threads, allow_spinning=self.spin)  # fmt: skip
 
 
-def _run_probe(**kwargs) -> dict:
+def _run_probe(**kwargs: object) -> dict[str, Any]:
     import subprocess
     import sys
 
@@ -299,10 +345,11 @@ def _run_probe(**kwargs) -> dict:
     if proc.returncode or line is None:
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         raise UserError(f"runtime-path probe failed (exit {proc.returncode}): {tail}")
-    return json.loads(line[len("PROBE ") :])
+    probe: dict[str, Any] = json.loads(line[len("PROBE ") :])  # runtime_probe's dict, as JSON
+    return probe
 
 
-def _slow(fn, slow_s: float, repeats: int):
+def _slow(fn: Callable[[], object], slow_s: float, repeats: int) -> Timing:
     """Time fn once; if it was faster than slow_s, add repeats-1 more runs (median)."""
     from onboard.vision.profiling import Timing, time_median
 
@@ -314,10 +361,10 @@ def _slow(fn, slow_s: float, repeats: int):
     return Timing(float(np.median(runs)), runs)
 
 
-def run_profile(args, say=lambda _msg: None) -> dict:
-    from onboard.config import load_profile
+def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[str, Any]:
     from onboard.core.episode import EpisodeState
     from onboard.core.regions import select_regions
+    from onboard.device_profile import load_profile  # (onboard.config re-exports it)
     from onboard.planners.info_surfing import InformationSurfingPlanner
     from onboard.vision.preprocess import preprocess_rgb
     from onboard.vision.profiling import (
@@ -343,13 +390,14 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     torch.set_num_threads(threads)
     load_before = os.getloadavg()
     tiles, query = _tiles(args.tiles)
-    result: dict = {"profile": profile.name, "profile_tta_scope": profile.tta.scope, "machine": {
+    result: dict[str, Any] = {"profile": profile.name, "profile_tta_scope": profile.tta.scope, "machine": {
         "cpus": os.cpu_count(), "threads": threads, "trunk_threads": trunk_threads,
         "ort_spin_wait": profile.spin_wait, "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(), "torch": torch.__version__,
         "load_avg_before": [round(x, 2) for x in load_before]}}  # fmt: skip
-    tmp = None
-    full_model = None
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    full_model: ClipVisionTransformer | None = None
+    encoder: SatelliteEncoder | TorchTrunkEncoder
     providers = (profile.execution_provider,)
     if args.bundle:
         from onboard.vision.bundle import load_bundle
@@ -419,7 +467,11 @@ def run_profile(args, say=lambda _msg: None) -> dict:
         say(f"TTA update, scope {scope}")
         engine = TTAEngine(encoder, query, scope=scope, last_k=args.last_k, regions=regions,
                            precision=tta_precision)  # fmt: skip
-        t = time_median(lambda engine=engine: engine.update(samples, step), args.repeats, warmup=1)
+
+        def update(engine: TTAEngine = engine) -> object:
+            return engine.update(samples, step)
+
+        t = time_median(update, args.repeats, warmup=1)
         result["tta_update_s"][scope], result["tta_update_runs_s"][scope] = t.median_s, list(t.runs_s)
         result["tta_map_regen_s"][scope] = _regen_time(engine, args.repeats)
         if tta_precision != "fp32" and scope == profile.tta.scope:
@@ -495,7 +547,7 @@ def run_profile(args, say=lambda _msg: None) -> dict:
     return result
 
 
-def _render(result: dict, console, scope: str) -> None:
+def _render(result: dict[str, Any], console: Console, scope: str) -> None:
     from rich.table import Table
 
     table = Table(title=f"searchtta profile: {result['profile']} ({result['source'].get('trunk')})")
@@ -503,7 +555,7 @@ def _render(result: dict, console, scope: str) -> None:
         table.add_column(col)
     budgets = result["budgets"]
 
-    def row(label, value, key=None, unit="s"):
+    def row(label: str, value: float | None, key: str | None = None, unit: str = "s") -> None:
         b = budgets.get(key) if key else None
         text = "-" if value is None else _amount(value, unit or "x")  # sub-second figures in ms
         limit = (
@@ -558,7 +610,7 @@ def run(args: argparse.Namespace) -> int:
     console = Console()
     with console.status("profiling") as status:
         result = run_profile(args, say=lambda msg: status.update(msg))
-    from onboard.config import load_profile
+    from onboard.device_profile import load_profile  # (onboard.config re-exports it)
 
     _render(result, console, load_profile(args.profile).tta.scope)
     if args.json:
@@ -569,7 +621,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result["all_pass"] or not args.strict else 1
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "profile",
         help="measure score-map, TTA, k-means and planner timings here and check a device profile's budgets",
