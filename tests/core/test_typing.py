@@ -15,6 +15,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 TYPED = (
+    "onboard/bench",
     "onboard/config.py",
     "onboard/config_yaml.py",
     "onboard/errors.py",
@@ -26,6 +27,8 @@ TYPED = (
     "onboard/planners/lawnmower.py",
     "onboard/planners/lookahead.py",
     "onboard/runtime",
+    "onboard/sim",
+    "onboard/tools",
     "onboard/vehicle/base.py",
     "onboard/vehicle/sitl_lite",
     "onboard/vision/bundle.py",
