@@ -8,8 +8,10 @@ A variant passes when its minimum cosine reaches the threshold for its precision
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -18,6 +20,9 @@ from onboard.core.scoremap import ScoreMap
 from onboard.vision.bundle import HEAD_INPUT, TRUNK_INPUT
 from onboard.vision.preprocess import preprocess_rgb
 from onboard.vision.vit import ClipVisionTransformer
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 # Minimum per-patch cosine vs torch fp32 for a variant to be kept in the bundle.
 MIN_COSINE = {"fp32": 0.99999, "fp16": 0.999, "int8": 0.99}
@@ -36,7 +41,7 @@ class VariantParity:
     threshold_min_cosine: float
     ok: bool
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -56,10 +61,10 @@ def synthetic_images(count: int, size: int, seed: int = 0) -> list[np.ndarray]:
 
 def random_queries(count: int, dim: int, seed: int = 0) -> np.ndarray:
     q = np.random.default_rng(seed + 1).normal(size=(count, dim))
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    return np.asarray(q / np.linalg.norm(q, axis=1, keepdims=True), dtype=np.float64)
 
 
-def _session(path, threads: int):
+def _session(path: str | Path, threads: int) -> Any:  # an onnxruntime InferenceSession (untyped package)
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -69,8 +74,8 @@ def _session(path, threads: int):
 
 def measure_parity(
     model: ClipVisionTransformer,
-    trunk_paths: dict[str, object],
-    head_paths: dict[str, object],
+    trunk_paths: Mapping[str, str | Path],
+    head_paths: Mapping[str, str | Path],
     images: Sequence[np.ndarray],
     queries: np.ndarray,
     threads: int = 1,
@@ -87,7 +92,7 @@ def measure_parity(
     for precision, trunk_path in trunk_paths.items():
         trunk = _session(trunk_path, threads)
         tokens = [trunk.run(None, {TRUNK_INPUT: p})[0] for p in pixels]
-        heads: list[tuple[str, object]] = []
+        heads: list[tuple[str, Any]] = []
         if precision in head_paths:
             heads.append((f"onnx-{precision}", _session(head_paths[precision], threads)))
         heads.append(("torch-fp32", None))  # the TTA path: ONNX trunk + torch head
@@ -103,8 +108,18 @@ def measure_parity(
     return results
 
 
-def _compare(precision, head_name, outs, reference, ref_maps, queries, grid) -> VariantParity:
-    max_abs, cosines, rmses = 0.0, [], []
+def _compare(
+    precision: str,
+    head_name: str,
+    outs: Sequence[np.ndarray],
+    reference: Sequence[np.ndarray],
+    ref_maps: Sequence[Sequence[np.ndarray]],
+    queries: np.ndarray,
+    grid: int,
+) -> VariantParity:
+    max_abs = 0.0
+    cosines: list[np.ndarray] = []
+    rmses: list[float] = []
     for out, ref, maps in zip(outs, reference, ref_maps, strict=True):
         out = out.astype(np.float64)
         max_abs = max(max_abs, float(np.abs(out - ref).max()))
@@ -131,7 +146,7 @@ def _compare(precision, head_name, outs, reference, ref_maps, queries, grid) -> 
     )
 
 
-def parity_table(results: Sequence[VariantParity], title: str = "Parity vs torch fp32"):
+def parity_table(results: Sequence[VariantParity], title: str = "Parity vs torch fp32") -> Table:
     from rich.table import Table
 
     table = Table(title=title)

@@ -83,7 +83,8 @@ def _save_queries(path: Path, queries: dict[str, np.ndarray], dim: int) -> None:
 def _plain(extra: dict[str, Any]) -> dict[str, Any]:
     """extra_manifest as plain JSON types (it goes into YAML through safe_dump)."""
     try:
-        return json.loads(json.dumps(extra))
+        plain: dict[str, Any] = json.loads(json.dumps(extra))
+        return plain
     except (TypeError, ValueError) as exc:
         raise UserError(f"extra_manifest must hold plain JSON values ({exc})") from exc
 
@@ -157,7 +158,7 @@ def export_bundle(
             f"fp32 ONNX export does not match torch (min cosine {fp32.min_cosine:.6f}): export is broken"
         )
 
-    dropped = []
+    dropped: list[str] = []
     for precision in ("int8", "fp16"):
         if precision in trunks and not (by_key[(precision, f"onnx-{precision}")].ok):
             for table in (trunks, heads):

@@ -173,7 +173,7 @@ def _adapter(engine: Engine | None, detector: EpisodeDetector) -> Adapter:
         last["step"] = step
         # core/sppp.tta_samples annotates its counts Sequence[int], but Sample counts are floats (its
         # own Sample type): drop this ignore once onboard/core widens it (warn_unused_ignores says so)
-        samples = tta_samples(state.trajectory, counts)  # type: ignore[arg-type]
+        samples = tta_samples(state.trajectory, counts)
         new_map = engine.update(samples, step)
         if new_map is None:  # the engine rejected its update: keep the current map
             return None

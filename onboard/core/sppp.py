@@ -100,7 +100,7 @@ def should_trigger(step: int, new_targets: int, last_update_step: int, period: i
     return new_targets >= 1 or step - last_update_step >= period
 
 
-def tta_samples(trajectory: Sequence[tuple[int, int]], new_per_step: Sequence[int]) -> list[Sample]:
+def tta_samples(trajectory: Sequence[tuple[int, int]], new_per_step: Sequence[float]) -> list[Sample]:
     """TTA samples: every trajectory entry (revisits included) with the new targets found on
     the step that reached it; the start sample counts 0, as in the reference (targets in the
     start window count as found but do not enter the loss as positives). The bench and the
