@@ -86,8 +86,16 @@ def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     return float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)))
 
 
-def export_bioclip(source, out_dir, *, vocab=None, name: str | None = None, overwrite: bool = False,
-                   opset: int = 17, progress=None) -> BioclipExportResult:  # fmt: skip
+def export_bioclip(
+    source,
+    out_dir,
+    *,
+    vocab=None,
+    name: str | None = None,
+    overwrite: bool = False,
+    opset: int = 17,
+    progress=None,
+) -> BioclipExportResult:
     from onboard.vision.encoder import open_session
 
     say = progress or (lambda _m: None)
@@ -110,8 +118,9 @@ def export_bioclip(source, out_dir, *, vocab=None, name: str | None = None, over
             raise UserError(f"{out_dir}: not empty (use --overwrite to replace its contents)")
         shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / VOCAB_NAME).write_text("\n".join([f"#version: bpe (from {vocab.name})"] +
-                                                [" ".join(m) for m in tokenizer.bpe_ranks]) + "\n")  # fmt: skip
+    (out_dir / VOCAB_NAME).write_text(
+        "\n".join([f"#version: bpe (from {vocab.name})"] + [" ".join(m) for m in tokenizer.bpe_ranks]) + "\n"
+    )
 
     say("exporting the image and text towers to ONNX")
     pixels = torch.zeros(1, 3, cfg.image_size, cfg.image_size)
@@ -122,8 +131,15 @@ def export_bioclip(source, out_dir, *, vocab=None, name: str | None = None, over
             (_Image(model), pixels, out_dir / "image_encoder.onnx", (IMAGE_INPUT, IMAGE_OUTPUT)),
             (_Text(model), tokens, out_dir / "text_encoder.onnx", (TEXT_INPUT, TEXT_OUTPUT)),
         ):
-            torch.onnx.export(module.eval(), (example,), str(path), input_names=[names[0]], output_names=[names[1]],
-                              opset_version=opset, dynamo=False)  # fmt: skip
+            torch.onnx.export(
+                module.eval(),
+                (example,),
+                str(path),
+                input_names=[names[0]],
+                output_names=[names[1]],
+                opset_version=opset,
+                dynamo=False,
+            )
 
     say("checking parity (ONNX vs torch)")
     img_session = open_session(out_dir / "image_encoder.onnx", ("CPUExecutionProvider",))
@@ -136,31 +152,58 @@ def export_bioclip(source, out_dir, *, vocab=None, name: str | None = None, over
         with torch.no_grad():
             ref = model.encode_image(torch.from_numpy(px))[0].numpy()
         ours = img_session.run([IMAGE_OUTPUT], {IMAGE_INPUT: px})[0][0]
-        parity.append({"tower": "image", "input": f"random {rgb.shape[0]}x{rgb.shape[1]}", "cosine": _cosine(ours, ref),
-                       "max_abs_diff": float(np.abs(ours - ref).max())})  # fmt: skip
+        parity.append(
+            {
+                "tower": "image",
+                "input": f"random {rgb.shape[0]}x{rgb.shape[1]}",
+                "cosine": _cosine(ours, ref),
+                "max_abs_diff": float(np.abs(ours - ref).max()),
+            }
+        )
     for text in PARITY_TEXTS:
         ids = tokenizer(text)[None]
         with torch.no_grad():
             ref = model.encode_text(torch.from_numpy(ids))[0].numpy()
         ours = txt_session.run([TEXT_OUTPUT], {TEXT_INPUT: ids})[0][0]
-        parity.append({"tower": "text", "input": text, "cosine": _cosine(ours, ref),
-                       "max_abs_diff": float(np.abs(ours - ref).max())})  # fmt: skip
+        parity.append(
+            {
+                "tower": "text",
+                "input": text,
+                "cosine": _cosine(ours, ref),
+                "max_abs_diff": float(np.abs(ours - ref).max()),
+            }
+        )
     (out_dir / "parity.json").write_text(json.dumps({"checks": parity, "min_cosine": MIN_COSINE}, indent=2))
     worst = min(p["cosine"] for p in parity)
     if worst < MIN_COSINE:
         raise UserError(
             f"BioCLIP ONNX export does not match torch (min cosine {worst:.6f}): export is broken"
         )
-    files = [file_entry(out_dir, "image_encoder.onnx", "image_encoder"),
-             file_entry(out_dir, "text_encoder.onnx", "text_encoder"),
-             file_entry(out_dir, VOCAB_NAME, "tokenizer_vocab"), file_entry(out_dir, "parity.json", "parity_report")]  # fmt: skip
+    files = [
+        file_entry(out_dir, "image_encoder.onnx", "image_encoder"),
+        file_entry(out_dir, "text_encoder.onnx", "text_encoder"),
+        file_entry(out_dir, VOCAB_NAME, "tokenizer_vocab"),
+        file_entry(out_dir, "parity.json", "parity_report"),
+    ]
     write_query_manifest(
-        out_dir, name=name or out_dir.name, kind="image+text", embedding_dim=cfg.embed_dim, files=files,
-        preprocessing={"resize": RESIZE * cfg.image_size // CROP, "crop": cfg.image_size, "mean": "imagenet",
-                       "context_length": cfg.context_length, "text": "raw taxonomy string, no prompt template"},
-        parity={"min_cosine": worst, "reference": "torch (export.bioclip_model; matches open_clip ViT-B-16, see tests)"},
+        out_dir,
+        name=name or out_dir.name,
+        kind="image+text",
+        embedding_dim=cfg.embed_dim,
+        files=files,
+        preprocessing={
+            "resize": RESIZE * cfg.image_size // CROP,
+            "crop": cfg.image_size,
+            "mean": "imagenet",
+            "context_length": cfg.context_length,
+            "text": "raw taxonomy string, no prompt template",
+        },
+        parity={
+            "min_cosine": worst,
+            "reference": "torch (export.bioclip_model; matches open_clip ViT-B-16, see tests)",
+        },
         source={"format": "open_clip", "path": str(Path(source).resolve()), "config": cfg.to_dict()},
-    )  # fmt: skip
+    )
     load_query_bundle(out_dir)
     say(f"query bundle written to {out_dir}")
     return BioclipExportResult(out_dir, parity)

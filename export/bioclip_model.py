@@ -111,8 +111,11 @@ class _Block(nn.Module):
         self.attn = _Attention(width, heads)
         self.ln_2 = nn.LayerNorm(width)
         act = _QuickGELU() if quick_gelu else nn.GELU()
-        self.mlp = nn.Sequential(OrderedDict([("c_fc", nn.Linear(width, hidden)), ("gelu", act),
-                                              ("c_proj", nn.Linear(hidden, width))]))  # fmt: skip
+        self.mlp = nn.Sequential(
+            OrderedDict(
+                [("c_fc", nn.Linear(width, hidden)), ("gelu", act), ("c_proj", nn.Linear(hidden, width))]
+            )
+        )
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         x = x + self.attn(self.ln_1(x), mask)
@@ -233,18 +236,38 @@ def load_open_clip(source: str | Path) -> OpenClipModel:
     return model.eval()
 
 
-def save_open_clip(state: dict[str, Any], config: OpenClipConfig, folder: str | Path,
-                   name: str = "open_clip_model.safetensors") -> Path:  # fmt: skip
+def save_open_clip(
+    state: dict[str, Any],
+    config: OpenClipConfig,
+    folder: str | Path,
+    name: str = "open_clip_model.safetensors",
+) -> Path:
     """Write `state` and open_clip_config.json in the published layout (tests, hand-made checkpoints).
     `state` may be anything torch.save accepts when `name` is a .bin (tests use that for bad files)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     c = config
-    cfg = {"model_cfg": {"embed_dim": c.embed_dim, "quick_gelu": c.quick_gelu,
-           "vision_cfg": {"image_size": c.image_size, "patch_size": c.patch_size, "width": c.vision_width,
-                          "layers": c.vision_layers, "head_width": c.vision_head_width, "mlp_ratio": c.mlp_ratio},
-           "text_cfg": {"context_length": c.context_length, "vocab_size": c.vocab_size, "width": c.text_width,
-                        "heads": c.text_heads, "layers": c.text_layers}}}  # fmt: skip
+    cfg = {
+        "model_cfg": {
+            "embed_dim": c.embed_dim,
+            "quick_gelu": c.quick_gelu,
+            "vision_cfg": {
+                "image_size": c.image_size,
+                "patch_size": c.patch_size,
+                "width": c.vision_width,
+                "layers": c.vision_layers,
+                "head_width": c.vision_head_width,
+                "mlp_ratio": c.mlp_ratio,
+            },
+            "text_cfg": {
+                "context_length": c.context_length,
+                "vocab_size": c.vocab_size,
+                "width": c.text_width,
+                "heads": c.text_heads,
+                "layers": c.text_layers,
+            },
+        }
+    }
     (folder / "open_clip_config.json").write_text(json.dumps(cfg, indent=2))
     if name.endswith(".safetensors"):
         from safetensors.torch import save_file

@@ -67,9 +67,17 @@ class ClapExportResult:
 
 
 # The runtime's fixed log-mel (onboard.vision.query_audio) against a preprocessor_config.json.
-_RUNTIME_FEATURES = {"sampling_rate": SAMPLE_RATE, "feature_size": N_MELS, "fft_window_size": N_FFT,
-                     "hop_length": HOP, "max_length_s": MAX_SECONDS, "frequency_min": F_MIN,
-                     "frequency_max": F_MAX, "truncation": "fusion", "padding": "repeatpad"}  # fmt: skip
+_RUNTIME_FEATURES = {
+    "sampling_rate": SAMPLE_RATE,
+    "feature_size": N_MELS,
+    "fft_window_size": N_FFT,
+    "hop_length": HOP,
+    "max_length_s": MAX_SECONDS,
+    "frequency_min": F_MIN,
+    "frequency_max": F_MAX,
+    "truncation": "fusion",
+    "padding": "repeatpad",
+}
 _AUDIO_PREFIXES = ("audio_model.", "audio_projection.")
 
 
@@ -116,8 +124,9 @@ def load_clap(source: str | Path):
         raise UserError(f"{source}: {len(missing)} audio weights missing, e.g. {missing[0]}")
     for key, want in expected.items():
         if tuple(state[key].shape) != tuple(want.shape):
-            raise UserError(f"{source}: {key} has shape {tuple(state[key].shape)}, the config expects "
-                            f"{tuple(want.shape)}")  # fmt: skip
+            raise UserError(
+                f"{source}: {key} has shape {tuple(state[key].shape)}, the config expects {tuple(want.shape)}"
+            )
     model.load_state_dict({k: state[k] for k in expected}, strict=False)  # the text tower plays no part
     return model.float().eval()
 
@@ -159,8 +168,16 @@ def _reference_embedding(model, waveform: np.ndarray, seed: int, extractor: dict
     return out[0].double().numpy()
 
 
-def export_clap(source, out_dir, *, name: str | None = None, overwrite: bool = False, opset: int = 17,
-                base=None, progress=None) -> ClapExportResult:  # fmt: skip
+def export_clap(
+    source,
+    out_dir,
+    *,
+    name: str | None = None,
+    overwrite: bool = False,
+    opset: int = 17,
+    base=None,
+    progress=None,
+) -> ClapExportResult:
     """`base`: a CLAP checkpoint directory whose preprocessor_config.json sets the reference
     feature extractor (checked against the runtime's features); default transformers' defaults."""
     from onboard.vision.encoder import open_session
@@ -184,8 +201,15 @@ def export_clap(source, out_dir, *, name: str | None = None, overwrite: bool = F
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer warnings about the fixed is_longer branch
-        torch.onnx.export(_AudioTower(model).eval(), (example,), str(onnx_path), input_names=[AUDIO_INPUT],
-                          output_names=[AUDIO_OUTPUT], opset_version=opset, dynamo=False)  # fmt: skip
+        torch.onnx.export(
+            _AudioTower(model).eval(),
+            (example,),
+            str(onnx_path),
+            input_names=[AUDIO_INPUT],
+            output_names=[AUDIO_OUTPUT],
+            opset_version=opset,
+            dynamo=False,
+        )
 
     say("checking parity against transformers")
     session = open_session(onnx_path, ("CPUExecutionProvider",))
@@ -199,8 +223,13 @@ def export_clap(source, out_dir, *, name: str | None = None, overwrite: bool = F
         ours = session.run([AUDIO_OUTPUT], {AUDIO_INPUT: clap_features(wav, seed=i)})[0][0].astype(np.float64)
         ref = _reference_embedding(model, wav, seed=i, extractor=extractor)
         ours_n, ref_n = ours / np.linalg.norm(ours), ref / np.linalg.norm(ref)
-        parity.append({"seconds": seconds, "max_abs_diff": float(np.abs(ours_n - ref_n).max()),
-                       "cosine": float(ours_n @ ref_n)})  # fmt: skip
+        parity.append(
+            {
+                "seconds": seconds,
+                "max_abs_diff": float(np.abs(ours_n - ref_n).max()),
+                "cosine": float(ours_n @ ref_n),
+            }
+        )
     (out_dir / "parity.json").write_text(
         json.dumps({"waveforms": parity, "min_cosine": MIN_COSINE}, indent=2)
     )
@@ -219,12 +248,22 @@ def export_clap(source, out_dir, *, name: str | None = None, overwrite: bool = F
         kind="sound",
         embedding_dim=dim,
         files=files,
-        preprocessing={"sample_rate": SAMPLE_RATE, "channels": 1, "max_seconds": MAX_SECONDS,
-                       "padding": "repeatpad", "truncation": "fusion", "features": "log-mel 64 HTK, hop 480, n_fft 1024"},
+        preprocessing={
+            "sample_rate": SAMPLE_RATE,
+            "channels": 1,
+            "max_seconds": MAX_SECONDS,
+            "padding": "repeatpad",
+            "truncation": "fusion",
+            "features": "log-mel 64 HTK, hop 480, n_fft 1024",
+        },
         parity={"min_cosine": worst, "max_abs_diff": max(p["max_abs_diff"] for p in parity)},
-        source={"format": f"hf {type(model).__name__} directory", "path": str(Path(source).resolve()), "fusion": True,
-                "feature_extractor": str(Path(base).resolve()) if base is not None else "transformers defaults"},
-    )  # fmt: skip
+        source={
+            "format": f"hf {type(model).__name__} directory",
+            "path": str(Path(source).resolve()),
+            "fusion": True,
+            "feature_extractor": str(Path(base).resolve()) if base is not None else "transformers defaults",
+        },
+    )
     load_query_bundle(out_dir)
     say(f"query bundle written to {out_dir}")
     return ClapExportResult(out_dir, parity)

@@ -196,8 +196,14 @@ def run_query_bioclip(args: argparse.Namespace) -> int:
 
     console = Console()
     with console.status("exporting") as status:
-        result = export_bioclip(args.source, args.out, vocab=args.vocab, name=args.name,
-                                overwrite=args.overwrite, progress=lambda m: status.update(m))  # fmt: skip
+        result = export_bioclip(
+            args.source,
+            args.out,
+            vocab=args.vocab,
+            name=args.name,
+            overwrite=args.overwrite,
+            progress=lambda m: status.update(m),
+        )
     for p in result.parity:
         console.print(f"{p['tower']:>5} {p['input'][:48]:<48} cosine {p['cosine']:.7f}")
     console.print(f"query bundle: {result.bundle_dir}")
@@ -302,8 +308,12 @@ def register(subparsers) -> None:
     )
     qs.add_argument("source", help="HF ClapModel or ClapAudioModelWithProjection directory (see above)")
     _add_output_args(qs, "query bundle directory")
-    qs.add_argument("--base", default=None, metavar="DIR",
-                    help="base CLAP checkpoint with preprocessor_config.json (feature-extractor settings)")  # fmt: skip
+    qs.add_argument(
+        "--base",
+        default=None,
+        metavar="DIR",
+        help="base CLAP checkpoint with preprocessor_config.json (feature-extractor settings)",
+    )
     qs.set_defaults(func=run_query_sound)
 
     qb = sub.add_parser(

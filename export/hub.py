@@ -45,20 +45,20 @@ MODELS = {
             "derektan95/search-tta-sat",
             "Search-TTA satellite encoder (CLIP ViT-L/14 @ 336)",
             "config.json",
-        ),  # fmt: skip
+        ),
         HubModel(
             "bioclip",
             "imageomics/bioclip",
             "BioCLIP image + text query encoder (open_clip ViT-B/16)",
             "open_clip_config.json",
-        ),  # fmt: skip
+        ),
         HubModel(
             "sound",
             "derektan95/search-tta-sound",
             "Search-TTA sound encoder (CLAP HTSAT-fused audio)",
             "config.json",
             base="laion/clap-htsat-fused",
-        ),  # fmt: skip
+        ),
     )
 }
 
@@ -68,8 +68,15 @@ def offline(flag: bool = False) -> bool:
     return flag or os.environ.get("HF_HUB_OFFLINE", "").strip().lower() in ("1", "true", "yes", "on")
 
 
-def snapshot(repo: str, *, patterns: list[str] | None = None, repo_type: str = "model",
-             revision: str | None = None, cache_dir: Path | None = None, offline_only: bool = False) -> Path:  # fmt: skip
+def snapshot(
+    repo: str,
+    *,
+    patterns: list[str] | None = None,
+    repo_type: str = "model",
+    revision: str | None = None,
+    cache_dir: Path | None = None,
+    offline_only: bool = False,
+) -> Path:
     """A snapshot folder of `repo` in the hub cache (downloading what is missing unless offline)."""
     try:
         from huggingface_hub import errors as hub_errors
@@ -79,18 +86,30 @@ def snapshot(repo: str, *, patterns: list[str] | None = None, repo_type: str = "
     where = cache_dir or "the hub cache ($HF_HUB_CACHE or ~/.cache/huggingface/hub)"
     kind = "dataset " if repo_type == "dataset" else ""
     try:
-        path = snapshot_download(repo, repo_type=repo_type, revision=revision, cache_dir=cache_dir,
-                                 allow_patterns=patterns, local_files_only=offline_only)  # fmt: skip
+        path = snapshot_download(
+            repo,
+            repo_type=repo_type,
+            revision=revision,
+            cache_dir=cache_dir,
+            allow_patterns=patterns,
+            local_files_only=offline_only,
+        )
     except hub_errors.LocalEntryNotFoundError:
         if offline_only:
-            raise UserError(f"{kind}{repo}{'@' + revision if revision else ''} is not in {where} and downloads "
-                            "are off (HF_HUB_OFFLINE / --offline): fetch it once online, or point --cache-dir "
-                            "at a cache that holds it") from None  # fmt: skip
-        raise UserError(f"{kind}{repo}: the hub cannot be reached and it is not in {where}: check the "
-                        "network (or a proxy / HF_ENDPOINT), or use a cache that holds it") from None  # fmt: skip
+            raise UserError(
+                f"{kind}{repo}{'@' + revision if revision else ''} is not in {where} and downloads "
+                "are off (HF_HUB_OFFLINE / --offline): fetch it once online, or point --cache-dir "
+                "at a cache that holds it"
+            ) from None
+        raise UserError(
+            f"{kind}{repo}: the hub cannot be reached and it is not in {where}: check the "
+            "network (or a proxy / HF_ENDPOINT), or use a cache that holds it"
+        ) from None
     except (hub_errors.RepositoryNotFoundError, hub_errors.GatedRepoError) as exc:
-        raise UserError(f"{kind}{repo}: not found or not accessible on the hub ({type(exc).__name__}); "
-                        "log in with `hf auth login` if it is gated") from None  # fmt: skip
+        raise UserError(
+            f"{kind}{repo}: not found or not accessible on the hub ({type(exc).__name__}); "
+            "log in with `hf auth login` if it is gated"
+        ) from None
     except hub_errors.RevisionNotFoundError:
         raise UserError(f"{kind}{repo}: no revision {revision!r} on the hub") from None
     except (hub_errors.HfHubHTTPError, OSError) as exc:
@@ -99,13 +118,19 @@ def snapshot(repo: str, *, patterns: list[str] | None = None, repo_type: str = "
     return Path(path)
 
 
-def fetch_model(model: HubModel, *, revision: str | None = None, cache_dir: Path | None = None,
-                offline_only: bool = False) -> Path:  # fmt: skip
+def fetch_model(
+    model: HubModel, *, revision: str | None = None, cache_dir: Path | None = None, offline_only: bool = False
+) -> Path:
     """The model's config and weights (safetensors when the repo has them, else .bin)."""
     path = None
     for weights in WEIGHTS:
-        path = snapshot(model.repo, patterns=[model.config, *weights], revision=revision, cache_dir=cache_dir,
-                        offline_only=offline_only)  # fmt: skip
+        path = snapshot(
+            model.repo,
+            patterns=[model.config, *weights],
+            revision=revision,
+            cache_dir=cache_dir,
+            offline_only=offline_only,
+        )
         if any(any(path.glob(p)) for p in weights):
             break
     else:
@@ -115,8 +140,14 @@ def fetch_model(model: HubModel, *, revision: str | None = None, cache_dir: Path
     return path
 
 
-def fetch_models(keys: list[str], *, revision: str | None = None, cache_dir: Path | None = None,
-                 offline_only: bool = False, say: Callable[[str], None] = print) -> dict[str, Path]:  # fmt: skip
+def fetch_models(
+    keys: list[str],
+    *,
+    revision: str | None = None,
+    cache_dir: Path | None = None,
+    offline_only: bool = False,
+    say: Callable[[str], None] = print,
+) -> dict[str, Path]:
     """Snapshot folder per model key (and 'sound-base' for the CLAP base model's configs)."""
     out: dict[str, Path] = {}
     for key in keys:
@@ -125,8 +156,9 @@ def fetch_models(keys: list[str], *, revision: str | None = None, cache_dir: Pat
         out[key] = fetch_model(m, revision=revision, cache_dir=cache_dir, offline_only=offline_only)
         if m.base:
             say(f"{m.base}: feature-extractor settings of the base model")
-            out[f"{key}-base"] = snapshot(m.base, patterns=list(CLAP_BASE_FILES), cache_dir=cache_dir,
-                                          offline_only=offline_only)  # fmt: skip
+            out[f"{key}-base"] = snapshot(
+                m.base, patterns=list(CLAP_BASE_FILES), cache_dir=cache_dir, offline_only=offline_only
+            )
     return out
 
 
@@ -134,9 +166,16 @@ def _ref(path: Path, repo: str) -> str:
     return f"{repo}@{path.name}"  # a snapshot folder is named after its commit
 
 
-def export_models(snapshots: dict[str, Path], out_root: Path, *, overwrite: bool = False, int8: bool = True,
-                  fp16: bool = True, vocab: Path | None = None,
-                  progress: Callable[[str], None] | None = None) -> dict[str, Path]:  # fmt: skip
+def export_models(
+    snapshots: dict[str, Path],
+    out_root: Path,
+    *,
+    overwrite: bool = False,
+    int8: bool = True,
+    fp16: bool = True,
+    vocab: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Path]:
     """Run `searchtta export satellite / query-bioclip / query-sound` on fetched snapshots."""
     say = progress or (lambda _m: None)
     bundles: dict[str, Path] = {}
@@ -146,21 +185,41 @@ def export_models(snapshots: dict[str, Path], out_root: Path, *, overwrite: bool
 
         src = snapshots["sat"]
         model = load_vit(src)
-        result = export_bundle(model, out_root / "sat", split_block=model.config.num_hidden_layers - 1,
-                               name="search-tta-sat", description=f"from {_ref(src, MODELS['sat'].repo)}",
-                               int8=int8, fp16=fp16, overwrite=overwrite, progress=say)  # fmt: skip
+        result = export_bundle(
+            model,
+            out_root / "sat",
+            split_block=model.config.num_hidden_layers - 1,
+            name="search-tta-sat",
+            description=f"from {_ref(src, MODELS['sat'].repo)}",
+            int8=int8,
+            fp16=fp16,
+            overwrite=overwrite,
+            progress=say,
+        )
         bundles["sat"] = result.bundle_dir
     if "bioclip" in snapshots:
         from export.bioclip import export_bioclip
 
-        result = export_bioclip(snapshots["bioclip"], out_root / "bioclip", vocab=vocab, name="bioclip",
-                                overwrite=overwrite, progress=say)  # fmt: skip
+        result = export_bioclip(
+            snapshots["bioclip"],
+            out_root / "bioclip",
+            vocab=vocab,
+            name="bioclip",
+            overwrite=overwrite,
+            progress=say,
+        )
         bundles["bioclip"] = result.bundle_dir
     if "sound" in snapshots:
         from export.clap import export_clap
 
-        result = export_clap(snapshots["sound"], out_root / "sound", name="search-tta-sound", overwrite=overwrite,
-                             base=snapshots.get("sound-base"), progress=say)  # fmt: skip
+        result = export_clap(
+            snapshots["sound"],
+            out_root / "sound",
+            name="search-tta-sound",
+            overwrite=overwrite,
+            base=snapshots.get("sound-base"),
+            progress=say,
+        )
         bundles["sound"] = result.bundle_dir
     return bundles
 
@@ -251,17 +310,26 @@ def _copy_maps(source: Path, out: Path) -> None:
     if len(folders) > 1:
         folders = [f for f in folders if "with_t" in f.name] or folders
         if len(folders) > 1:
-            raise UserError(f"{source}: several folders of MSK_*.png ({', '.join(str(f) for f in folders[:3])}); "
-                            "give the one with the target squares")  # fmt: skip
+            raise UserError(
+                f"{source}: several folders of MSK_*.png ({', '.join(str(f) for f in folders[:3])}); "
+                "give the one with the target squares"
+            )
     if folders:
         (out / GT_DIR).mkdir(exist_ok=True)
         for png in sorted(folders[0].glob("MSK_*.png")):
             shutil.copyfile(png, out / GT_DIR / png.name)
 
 
-def get_avs_bench(out: Path, *, config: str | None = None, revision: str | None = None,
-                  cache_dir: Path | None = None, offline_only: bool = False, maps: Path | None = None,
-                  say: Callable[[str], None] = print) -> dict:  # fmt: skip
+def get_avs_bench(
+    out: Path,
+    *,
+    config: str | None = None,
+    revision: str | None = None,
+    cache_dir: Path | None = None,
+    offline_only: bool = False,
+    maps: Path | None = None,
+    say: Callable[[str], None] = print,
+) -> dict:
     """Fetch the search target sets into `out` in the layout onboard.bench.avs reads; the start
     positions and ground-truth maps come along if the dataset holds them, else from `maps`."""
     from onboard.bench.avs import SPLITS, load_starts, load_target_set
@@ -269,15 +337,27 @@ def get_avs_bench(out: Path, *, config: str | None = None, revision: str | None 
     if maps is not None and not maps.is_dir():
         raise UserError(f"--maps {maps}: not a directory")
     say(f"{DATASET_REPO}: dataset card")
-    card_dir = snapshot(DATASET_REPO, repo_type="dataset", patterns=["README.md"], revision=revision,
-                        cache_dir=cache_dir, offline_only=offline_only)  # fmt: skip
+    card_dir = snapshot(
+        DATASET_REPO,
+        repo_type="dataset",
+        patterns=["README.md"],
+        revision=revision,
+        cache_dir=cache_dir,
+        offline_only=offline_only,
+    )
     if not (card_dir / "README.md").is_file():
         raise UserError(f"{DATASET_REPO}: no README.md (dataset card) in {card_dir}")
     config, splits = search_splits(_front_matter(card_dir / "README.md"), config)
     patterns = [p for ps in splits.values() for p in ps] + ["*envs_val_starts.json", "*MSK_*.png"]
     say(f"{DATASET_REPO}: config {config} ({', '.join(patterns[:-2])})")
-    snap = snapshot(DATASET_REPO, repo_type="dataset", patterns=["README.md", *patterns], revision=revision,
-                    cache_dir=cache_dir, offline_only=offline_only)  # fmt: skip
+    snap = snapshot(
+        DATASET_REPO,
+        repo_type="dataset",
+        patterns=["README.md", *patterns],
+        revision=revision,
+        cache_dir=cache_dir,
+        offline_only=offline_only,
+    )
     out.mkdir(parents=True, exist_ok=True)
     written = {}
     for split, split_patterns in splits.items():

@@ -43,7 +43,12 @@ target sets) when no start positions were found: every avs suite needs them.
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cache-dir", type=Path, default=None, help="hub cache (default: $HF_HUB_CACHE or ~/.cache/huggingface/hub)")  # fmt: skip
+    p.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="hub cache (default: $HF_HUB_CACHE or ~/.cache/huggingface/hub)",
+    )
     p.add_argument(
         "--revision", default=None, help="a branch, tag or commit of the repository (default: main)"
     )
@@ -53,11 +58,18 @@ def _common(p: argparse.ArgumentParser) -> None:
 def register_models(subparsers) -> None:
     from export.hub import MODELS
 
-    parser = subparsers.add_parser("models", help="download the published Search-TTA encoders and export bundles",
-                                   description="Published model weights, as bundles.")  # fmt: skip
+    parser = subparsers.add_parser(
+        "models",
+        help="download the published Search-TTA encoders and export bundles",
+        description="Published model weights, as bundles.",
+    )
     sub = parser.add_subparsers(dest="models_command", metavar="ACTION")
-    get = sub.add_parser("get", help="download (hub cache) and export to bundles", description=MODELS_HELP,
-                         formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    get = sub.add_parser(
+        "get",
+        help="download (hub cache) and export to bundles",
+        description=MODELS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     get.add_argument("--out", type=Path, default=Path("bundles"), help="bundles folder (default: ./bundles)")
     get.add_argument("--only", default=",".join(MODELS), help=f"comma-separated subset of {','.join(MODELS)}")
     get.add_argument("--overwrite", action="store_true", help="replace existing bundles")
@@ -71,14 +83,30 @@ def register_models(subparsers) -> None:
 
 
 def register_data(subparsers) -> None:
-    parser = subparsers.add_parser("data", help="download benchmark data (AVS-Bench) into the layout the benches read",
-                                   description="Benchmark data.")  # fmt: skip
+    parser = subparsers.add_parser(
+        "data",
+        help="download benchmark data (AVS-Bench) into the layout the benches read",
+        description="Benchmark data.",
+    )
     sub = parser.add_subparsers(dest="data_command", metavar="ACTION")
-    get = sub.add_parser("get", help="fetch a dataset (avs-bench)", description=DATA_HELP,
-                         formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    get = sub.add_parser(
+        "get",
+        help="fetch a dataset (avs-bench)",
+        description=DATA_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     get.add_argument("dataset", choices=("avs-bench",), help="the dataset")
-    get.add_argument("--out", type=Path, default=None, help="target folder (default: $SEARCHTTA_AVS_BENCH, else ./avs-bench)")  # fmt: skip
-    get.add_argument("--config", default=None, help="dataset config with the search sets (default: the card's search tri-modal one)")  # fmt: skip
+    get.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="target folder (default: $SEARCHTTA_AVS_BENCH, else ./avs-bench)",
+    )
+    get.add_argument(
+        "--config",
+        default=None,
+        help="dataset config with the search sets (default: the card's search tri-modal one)",
+    )
     get.add_argument(
         "--maps", type=Path, default=None, help="folder with envs_val_starts.json and MSK_*.png GT maps"
     )
@@ -104,15 +132,27 @@ def run_models_get(args) -> int:
         for k in keys:
             if (args.out / k).exists() and any((args.out / k).iterdir()):
                 raise UserError(f"{args.out / k}: not empty (use --overwrite to replace the bundle)")
-    snapshots = fetch_models(keys, revision=args.revision, cache_dir=args.cache_dir,
-                             offline_only=offline(args.offline), say=lambda m: print(f"hub: {m}", flush=True))  # fmt: skip
+    snapshots = fetch_models(
+        keys,
+        revision=args.revision,
+        cache_dir=args.cache_dir,
+        offline_only=offline(args.offline),
+        say=lambda m: print(f"hub: {m}", flush=True),
+    )
     for key, path in snapshots.items():
         print(f"  {key}: {path}")
     if args.download_only:
         return 0
     with Console().status("exporting") as status:
-        bundles = export_models(snapshots, args.out, overwrite=args.overwrite, int8=not args.no_int8,
-                                fp16=not args.no_fp16, vocab=args.vocab, progress=lambda m: status.update(m))  # fmt: skip
+        bundles = export_models(
+            snapshots,
+            args.out,
+            overwrite=args.overwrite,
+            int8=not args.no_int8,
+            fp16=not args.no_fp16,
+            vocab=args.vocab,
+            progress=lambda m: status.update(m),
+        )
     for key, path in bundles.items():
         print(f"bundle {key}: {path}")
     return 0
@@ -124,15 +164,24 @@ def run_data_get(args) -> int:
     from export.hub import DATASET_REPO, get_avs_bench, offline
 
     out = args.out or Path(os.environ.get("SEARCHTTA_AVS_BENCH") or "avs-bench")
-    result = get_avs_bench(out, config=args.config, revision=args.revision, cache_dir=args.cache_dir,
-                           offline_only=offline(args.offline), maps=args.maps, say=lambda m: print(f"hub: {m}"))  # fmt: skip
+    result = get_avs_bench(
+        out,
+        config=args.config,
+        revision=args.revision,
+        cache_dir=args.cache_dir,
+        offline_only=offline(args.offline),
+        maps=args.maps,
+        say=lambda m: print(f"hub: {m}"),
+    )
     for split, n in result["episodes"].items():
         print(f"{out}/{split}: {n} episodes (config {result['config']})")
     print(
         f"{out}: start positions {'yes' if result['starts'] else 'no'}, ground-truth maps {result['gt_maps']}"
     )
     if not result["starts"]:
-        print(f"searchtta data: incomplete: {DATASET_REPO} holds no envs_val_starts.json, which every avs suite "
-              f"needs; give --maps DIR (a folder holding it and the MSK_*.png maps)")  # fmt: skip
+        print(
+            f"searchtta data: incomplete: {DATASET_REPO} holds no envs_val_starts.json, which every avs suite "
+            f"needs; give --maps DIR (a folder holding it and the MSK_*.png maps)"
+        )
         return 1
     return 0

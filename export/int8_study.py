@@ -197,8 +197,12 @@ def study_bundle(bundle_dir: Path, threads: int, repeats: int) -> dict:
     vc, pre = bundle.manifest.vision_config, bundle.manifest.preprocessing
     pixels = _pixels(pre.image_size, tuple(pre.mean), tuple(pre.std))
     label = f"{bundle_dir.parent.name}/{bundle_dir.name} {vc.hidden_size}x{vc.num_hidden_layers}, trained"
-    return {"trunk": label, "params_m": _param_count(vc) / 1e6, **time_pair(fp32_path, int8_path, pixels, threads, repeats),
-            **profile_breakdown(fp32_path, pixels, threads)}  # fmt: skip
+    return {
+        "trunk": label,
+        "params_m": _param_count(vc) / 1e6,
+        **time_pair(fp32_path, int8_path, pixels, threads, repeats),
+        **profile_breakdown(fp32_path, pixels, threads),
+    }
 
 
 def study_size(size: TrunkSize, threads: int, repeats: int) -> dict:
@@ -217,8 +221,13 @@ def study_size(size: TrunkSize, threads: int, repeats: int) -> dict:
         timing = time_pair(d / "trunk.onnx", d / "trunk_int8.onnx", pixels, threads, repeats)
         parts = profile_breakdown(d / "trunk.onnx", pixels, threads)
         fp32_mb = (d / "trunk.onnx").stat().st_size / 2**20
-    return {"trunk": f"{size.label}, random", "params_m": params / 1e6, "trunk_fp32_mb": fp32_mb,
-            **timing, **parts}  # fmt: skip
+    return {
+        "trunk": f"{size.label}, random",
+        "params_m": params / 1e6,
+        "trunk_fp32_mb": fp32_mb,
+        **timing,
+        **parts,
+    }
 
 
 def _render(rows: list[dict]) -> None:
@@ -227,8 +236,16 @@ def _render(rows: list[dict]) -> None:
 
     console = Console(width=max(Console().width, 110))
     table = Table(title="int8 vs fp32 trunk (onnxruntime CPU, dynamic int8)")
-    for col in ("trunk", "params", "fp32 ms", "int8 ms", "int8 speed-up", "token cos min", "weight GEMMs",
-                "bound (free GEMMs)"):  # fmt: skip
+    for col in (
+        "trunk",
+        "params",
+        "fp32 ms",
+        "int8 ms",
+        "int8 speed-up",
+        "token cos min",
+        "weight GEMMs",
+        "bound (free GEMMs)",
+    ):
         table.add_column(col, justify="left" if col == "trunk" else "right")
     for r in rows:
         table.add_row(

@@ -74,8 +74,9 @@ output_dir: runs/demo
 """
 
 
-def write_demo(out: Path, split: str = "out", index: int = 3, seed: int = 0,
-               extent_m: float = DEMO_EXTENT_M) -> dict:  # fmt: skip
+def write_demo(
+    out: Path, split: str = "out", index: int = 3, seed: int = 0, extent_m: float = DEMO_EXTENT_M
+) -> dict:
     ep = generate_episode(split, index, seed)
     out.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out / "tile.png"), ep.tile[:, :, ::-1])

@@ -264,8 +264,15 @@ def _collect(cfg: TrainConfig, root: Path, rnd: int, net: PolicyNet | None, enco
     maps = [m for m, _, _ in inputs]
     t0 = time.time()
     learner = None if rnd == 0 else net
-    trajs, labels = rollouts(maps, [t for _, t, _ in inputs], [s for _, _, s in inputs], cfg.budget,
-                             learner=learner, beta=cfg.beta, seed=cfg.seed + rnd)  # fmt: skip
+    trajs, labels = rollouts(
+        maps,
+        [t for _, t, _ in inputs],
+        [s for _, _, s in inputs],
+        cfg.budget,
+        learner=learner,
+        beta=cfg.beta,
+        seed=cfg.seed + rnd,
+    )
     say(f"round {rnd}: {count} episodes rolled out in {time.time() - t0:.0f} s")
     np.savez_compressed(path, maps=np.stack(maps), trajs=trajs, labels=labels, first=first)
     return path
@@ -283,8 +290,19 @@ def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
     torch.manual_seed(cfg.seed)
     net = PolicyNet()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    step, log = 0, {"step": [], "loss": [], "val_step": [], "val_acc": [], "train_acc": [], "rounds": [],
-                    "wall_s": 0.0, "config": asdict(cfg)}  # fmt: skip
+    step, log = (
+        0,
+        {
+            "step": [],
+            "loss": [],
+            "val_step": [],
+            "val_acc": [],
+            "train_acc": [],
+            "rounds": [],
+            "wall_s": 0.0,
+            "config": asdict(cfg),
+        },
+    )
     if resume and (root / CKPT_DIR / "state.json").exists():
         step, log = load_checkpoint(root, net, opt)
         say(f"resumed at step {step}")
@@ -323,8 +341,13 @@ def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
         net.train()
         return hits / len(ep)
 
-    columns = (TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.fields[info]}"),
-               TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
+    columns = (
+        TextColumn("train"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} {task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
     with Progress(*columns) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=step, info="")
         net.train()
@@ -435,8 +458,15 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= cfg.beta <= 1:
         raise UserError("--beta must lie in [0, 1]")
     log = train(cfg, resume=args.resume)
-    print(json.dumps({"steps": log["step"][-1] if log["step"] else 0, "wall_s": round(log["wall_s"], 1),
-                      "held_out_agreement": log["val_acc"][-1] if log["val_acc"] else None}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "steps": log["step"][-1] if log["step"] else 0,
+                "wall_s": round(log["wall_s"], 1),
+                "held_out_agreement": log["val_acc"][-1] if log["val_acc"] else None,
+            }
+        )
+    )
     if not args.no_export:
         export_trained(Path(cfg.out))
     return 0

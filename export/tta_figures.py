@@ -36,8 +36,16 @@ def fly(
     split: str, index: int, seed: int, budget: int, mode: str
 ) -> tuple[np.ndarray, np.ndarray, list, list]:
     """(first map, last map, trajectory, cells where targets were found) of one bench episode."""
-    opts = BenchOptions("synth", split, "is", budget, seed=seed, tta=True,
-                        tta_scope="full" if mode == "reference" else "head", extra={"tta_mode": mode})  # fmt: skip
+    opts = BenchOptions(
+        "synth",
+        split,
+        "is",
+        budget,
+        seed=seed,
+        tta=True,
+        tta_scope="full" if mode == "reference" else "head",
+        extra={"tta_mode": mode},
+    )
     ep = generate_episode(split, index, seed=seed)
     encoder, full = _model(opts)
     encoder.encode(ep.tile)
@@ -52,8 +60,16 @@ def fly(
             maps.append(new)
         return new
 
-    _, state = run_episode(ep.targets, nearest_cell(*ep.start), budget, make_planner("is"), first,
-                           seed=seed + index, adapter=record, gt_map=ep.gt_map)  # fmt: skip
+    _, state = run_episode(
+        ep.targets,
+        nearest_cell(*ep.start),
+        budget,
+        make_planner("is"),
+        first,
+        seed=seed + index,
+        adapter=record,
+        gt_map=ep.gt_map,
+    )
     found = [c for c, n in zip(state.trajectory, state.new_per_step, strict=True) if n > 0]
     return first, maps[-1], list(state.trajectory), found
 
@@ -80,7 +96,7 @@ def figure(episodes: list[tuple[str, int]], seed: int, budget: int) -> np.ndarra
                     _label(
                         _path(_heat(first), traj, found),
                         f"{split}-{index} query map, RMSE {rmse(first, ep.gt_map):.3f}",
-                    ),  # fmt: skip
+                    ),
                     _label(_heat(onboard), f"onboard TTA, RMSE {rmse(onboard, ep.gt_map):.3f}"),
                     _label(_heat(reference), f"reference TTA, RMSE {rmse(reference, ep.gt_map):.3f}"),
                     _label(_heat(ep.gt_map, ep.targets), f"truth: {ep.species.name}"),
@@ -89,8 +105,17 @@ def figure(episodes: list[tuple[str, int]], seed: int, budget: int) -> np.ndarra
             )
         )
     legend = np.full((22, rows[0].shape[1], 3), 255, np.uint8)
-    cv2.putText(legend, f"world seed {seed}, IS, B={budget}; white: path (onboard run), red dots: targets found; "
-                "last column: every target", (6, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    cv2.putText(
+        legend,
+        f"world seed {seed}, IS, B={budget}; white: path (onboard run), red dots: targets found; "
+        "last column: every target",
+        (6, 15),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.42,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
     return np.concatenate([*rows, legend], axis=0)
 
 

@@ -50,8 +50,14 @@ class DeviceProfile:
 
 
 # Limits `searchtta profile` checks: *_s and *_mb are maxima, min_speedup_vs_reference a minimum.
-BUDGET_KEYS = ("first_map_s", "tta_update_s", "kmeans_s", "planner_step_s", "peak_rss_mb",
-               "min_speedup_vs_reference")  # fmt: skip
+BUDGET_KEYS = (
+    "first_map_s",
+    "tta_update_s",
+    "kmeans_s",
+    "planner_step_s",
+    "peak_rss_mb",
+    "min_speedup_vs_reference",
+)
 
 
 def load_profile(name_or_path: str | Path) -> DeviceProfile:

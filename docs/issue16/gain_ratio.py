@@ -33,15 +33,20 @@ def main(fast: str, full: str, out: str) -> None:
             boots.append(ga[i].mean() / gb[i].mean())
     d = ga - gb
     res = {
-        "episodes": len(keys), "fast": fast, "full": full,
-        "gain_fast_pct_points": float(ga.mean()), "gain_full_pct_points": float(gb.mean()),
+        "episodes": len(keys),
+        "fast": fast,
+        "full": full,
+        "gain_fast_pct_points": float(ga.mean()),
+        "gain_full_pct_points": float(gb.mean()),
         "ratio": float(ga.mean() / gb.mean()),
         "ratio_bootstrap_95": [float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))],
         "ratio_bootstrap_median": float(np.median(boots)),
-        "fast_minus_full_pct_points": {"mean": float(d.mean()),
-                                       "ci95_half": float(1.959964 * d.std(ddof=1) / np.sqrt(len(d)))},
+        "fast_minus_full_pct_points": {
+            "mean": float(d.mean()),
+            "ci95_half": float(1.959964 * d.std(ddof=1) / np.sqrt(len(d))),
+        },
         "bootstrap": "10000 resamples of episodes (paired: the same episodes in every arm), seed 0",
-    }  # fmt: skip
+    }
     print(json.dumps(res, indent=1))
     with open(out, "w") as f:
         json.dump(res, f, indent=1)

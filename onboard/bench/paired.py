@@ -53,8 +53,14 @@ def mean_ci(diff: Sequence[float | None] | np.ndarray) -> MeanCI:
         return {"mean": None, "ci_low": None, "ci_high": None, "n": 0, "higher": 0, "lower": 0}
     half = Z95 * float(d.std(ddof=1)) / math.sqrt(d.size) if d.size > 1 else float("nan")
     mean = float(d.mean())
-    return {"mean": mean, "ci_low": mean - half, "ci_high": mean + half, "n": int(d.size),
-            "higher": int((d > 0).sum()), "lower": int((d < 0).sum())}  # fmt: skip
+    return {
+        "mean": mean,
+        "ci_low": mean - half,
+        "ci_high": mean + half,
+        "n": int(d.size),
+        "higher": int((d > 0).sum()),
+        "lower": int((d < 0).sum()),
+    }
 
 
 def bottom_indices(quality: np.ndarray, frac: float) -> np.ndarray:
@@ -82,8 +88,14 @@ def paired_report(arm: Sequence[EpisodeMetrics], base: Sequence[EpisodeMetrics])
         [100.0 * (a.explored_frac - b.explored_frac) for a, b in zip(arm, base, strict=True)]
     )
     for key in ("rmse_mid", "rmse_last"):
-        out[key] = mean_ci([None if getattr(a, key) is None or getattr(b, key) is None
-                            else getattr(a, key) - getattr(b, key) for a, b in zip(arm, base, strict=True)])  # fmt: skip
+        out[key] = mean_ci(
+            [
+                None
+                if getattr(a, key) is None or getattr(b, key) is None
+                else getattr(a, key) - getattr(b, key)
+                for a, b in zip(arm, base, strict=True)
+            ]
+        )
     out["rmse_last_minus_first"] = mean_ci(
         [None if a.rmse_last is None or a.rmse_first is None else a.rmse_last - a.rmse_first for a in arm]
     )
@@ -141,8 +153,14 @@ def run_baseline(
     base_opts = baseline_options(opts, args.baseline)
     if base_opts.tta == opts.tta and (not opts.tta or base_opts.extra == opts.extra):
         raise UserError(f"--baseline {args.baseline} is the same arm as the run itself")
-    base_summary, base_rows = run_bench(base_opts, args.episodes, args.workers, args.quiet,
-                                        getattr(args, "backend", "local"), getattr(args, "address", None))  # fmt: skip
+    base_summary, base_rows = run_bench(
+        base_opts,
+        args.episodes,
+        args.workers,
+        args.quiet,
+        getattr(args, "backend", "local"),
+        getattr(args, "address", None),
+    )
     names = [f.name for f in fields(EpisodeMetrics)]
     arm = [EpisodeMetrics(**{k: r[k] for k in names}) for r in rows]
     base = [EpisodeMetrics(**{k: r[k] for k in names}) for r in base_rows]

@@ -100,8 +100,12 @@ def run_synth_episode(job: SynthJob, opts: BenchOptions) -> EpisodeMetrics:
     encoder, full = _model(opts)
     encoder.encode(ep.tile)
     initial = encoder.score_map(ep.query).planner
-    detector = EpisodeDetector(detector_model(opts), ep.targets, seed=(opts.seed, SPLIT_CODES[job.split], job.index),
-                               border_px=opts.sensor_border)  # fmt: skip
+    detector = EpisodeDetector(
+        detector_model(opts),
+        ep.targets,
+        seed=(opts.seed, SPLIT_CODES[job.split], job.index),
+        border_px=opts.sensor_border,
+    )
     engine = _tta_engine(encoder, full, ep, opts) if opts.tta else None
     adapter = None if engine is None and detector.model.perfect else _adapter(engine, detector)
     planner = make_planner(opts.planner)

@@ -113,8 +113,12 @@ def decision_latency(split: str, seed: int, episodes: int, budget: int, cfg: Con
             times.append(time.perf_counter() - t0)
             st.step(cell)
     ms = 1e3 * np.array(times)
-    return {"decisions": len(ms), "median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)),
-            "max_ms": float(ms.max())}  # fmt: skip
+    return {
+        "decisions": len(ms),
+        "median_ms": float(np.median(ms)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "max_ms": float(ms.max()),
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -126,8 +130,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--grid", default="horizon=12 width=32", help="space-separated key=v1,v2 axes")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--json", default=None, metavar="PATH")
-    p.add_argument("--latency", type=int, default=0, metavar="N",
-                   help="instead: time every decision of the first configuration over N episodes")  # fmt: skip
+    p.add_argument(
+        "--latency",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: time every decision of the first configuration over N episodes",
+    )
     args = p.parse_args(argv)
     configs = parse_grid(args.grid)
     if args.latency:

@@ -139,9 +139,14 @@ def profile_log_likelihood(p: np.ndarray, visits: np.ndarray, counts: np.ndarray
 
 
 def readout_objective(
-    beta: np.ndarray, z0: np.ndarray, basis: np.ndarray, visits: np.ndarray, counts: np.ndarray,
-    phi: float, precision: float,
-) -> tuple[float, np.ndarray, np.ndarray]:  # fmt: skip
+    beta: np.ndarray,
+    z0: np.ndarray,
+    basis: np.ndarray,
+    visits: np.ndarray,
+    counts: np.ndarray,
+    phi: float,
+    precision: float,
+) -> tuple[float, np.ndarray, np.ndarray]:
     """Negative scale-free log-likelihood of logits z = z0 + basis @ beta (at the distinct visited
     patches) plus the Gaussian prior precision/2 |beta|^2; returns (value, gradient, Hessian)."""
     z = z0 + basis @ beta
@@ -161,9 +166,15 @@ def readout_objective(
 
 
 def fit_readout(
-    z0: np.ndarray, basis: np.ndarray, visits: np.ndarray, counts: np.ndarray, phi: float,
-    precision: float, iterations: int = 20, tol: float = 1e-7,
-) -> tuple[np.ndarray, float]:  # fmt: skip
+    z0: np.ndarray,
+    basis: np.ndarray,
+    visits: np.ndarray,
+    counts: np.ndarray,
+    phi: float,
+    precision: float,
+    iterations: int = 20,
+    tol: float = 1e-7,
+) -> tuple[np.ndarray, float]:
     """MAP estimate of beta (damped Newton: the step size comes from the curvature; Levenberg
     damping where the Hessian is not positive definite; backtracking keeps every step downhill).
     Returns (beta, penalised log-likelihood gain over beta = 0)."""

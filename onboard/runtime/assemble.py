@@ -64,8 +64,14 @@ def load_scenario(cfg: MissionConfig) -> Scenario:
             ep = generate_episode(sc.split, sc.index, sc.seed)
         except ValueError as exc:
             raise UserError(f"scenario.synthavs: {exc}") from None
-        return Scenario(ep.tile, ep.bounds, ep.query.astype(np.float64), ep.targets.astype(float),
-                        nearest_cell(*ep.start), ep.gt_map.astype(np.float64))  # fmt: skip
+        return Scenario(
+            ep.tile,
+            ep.bounds,
+            ep.query.astype(np.float64),
+            ep.targets.astype(float),
+            nearest_cell(*ep.start),
+            ep.gt_map.astype(np.float64),
+        )
     # Without a scenario the config has an area, and an area without a geotiff has image and bounds
     # (config._area); the casts only tell mypy so.
     area = cast(AreaConfig, cfg.area)
@@ -136,8 +142,10 @@ def load_query(cfg: MissionConfig, scenario: Scenario, bundle: ModelBundle) -> n
     elif q.kind == "name":
         named = bundle.query_embeddings() if bundle.find("query_embeddings") else {}
         if q.text not in named:
-            raise UserError(f"query.name: bundle {bundle.root} has no query embedding {q.text!r} "
-                            f"(has: {', '.join(sorted(named)) or 'none'})")  # fmt: skip
+            raise UserError(
+                f"query.name: bundle {bundle.root} has no query embedding {q.text!r} "
+                f"(has: {', '.join(sorted(named)) or 'none'})"
+            )
         emb = named[q.text]
     elif q.encoder is not None:
         from onboard.vision.query_embed import embed_query
@@ -156,8 +164,9 @@ def load_query(cfg: MissionConfig, scenario: Scenario, bundle: ModelBundle) -> n
     return unit
 
 
-def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim",
-                speedup: float | None = None) -> MissionParts:  # fmt: skip
+def build_parts(
+    cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim", speedup: float | None = None
+) -> MissionParts:
     from onboard.planners import make_planner
     from onboard.vision.bundle import load_bundle
     from onboard.vision.encoder import SatelliteEncoder
@@ -176,8 +185,11 @@ def build_parts(cfg: MissionConfig, profile: DeviceProfile, vehicle: str = "sim"
     base = encoder.score_map(query)
     if base.problem() is not None:
         raise UserError(f"the model's initial map is unusable: {base.problem()}")
-    tta_update = build_tta(encoder, query, profile, cfg.tta.mode,
-                           cfg.detections.false_positives_per_step) if cfg.tta.enabled else None  # fmt: skip
+    tta_update = (
+        build_tta(encoder, query, profile, cfg.tta.mode, cfg.detections.false_positives_per_step)
+        if cfg.tta.enabled
+        else None
+    )
 
     planner = make_planner(cfg.planner)
     start = start_cell(cfg, scenario, grid, planner)
@@ -233,8 +245,14 @@ def build_tta(
 
     from onboard.vision.tta_onboard import make_engine
 
-    engine = make_engine(encoder, query, mode=mode, fp_per_step=fp_per_step, scope=profile.tta.scope,
-                         precision=profile.tta.precision)  # fmt: skip
+    engine = make_engine(
+        encoder,
+        query,
+        mode=mode,
+        fp_per_step=fp_per_step,
+        scope=profile.tta.scope,
+        precision=profile.tta.precision,
+    )
 
     from onboard.runtime.tta_scheduler import Rejected
 

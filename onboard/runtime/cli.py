@@ -63,8 +63,11 @@ def register(subparsers: Any) -> None:  # argparse's _SubParsersAction
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--mission", type=Path, help="mission YAML (default: the bundled SynthAVS demo)")
-    p.add_argument("--vehicle", default="sim",
-                   help="'sim' (in-process SimVehicle, default) or a MAVLink URL such as udpin://127.0.0.1:14540")  # fmt: skip
+    p.add_argument(
+        "--vehicle",
+        default="sim",
+        help="'sim' (in-process SimVehicle, default) or a MAVLink URL such as udpin://127.0.0.1:14540",
+    )
     p.add_argument(
         "--speedup",
         type=float,
@@ -86,8 +89,12 @@ def register(subparsers: Any) -> None:  # argparse's _SubParsersAction
         help="start over in an output directory that holds a mission (finished or not): its outputs are replaced",
     )
     p.add_argument("--json", type=Path, help="also write the summary to this file")
-    p.add_argument("--live-map", type=int, metavar="PORT",
-                   help="serve the live map web page on PORT (live_map.host, default 127.0.0.1; 0: any free port)")  # fmt: skip
+    p.add_argument(
+        "--live-map",
+        type=int,
+        metavar="PORT",
+        help="serve the live map web page on PORT (live_map.host, default 127.0.0.1; 0: any free port)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -141,8 +148,10 @@ def prepare_output(out: Path, resume: bool, fresh: bool) -> dict[str, Any] | Non
     if ck is not None and not fresh:
         n = max(len(ck.get("counts", [])) - 1, 0)
         if ck.get("finished"):
-            raise UserError(f"{out} holds a finished mission ({ck.get('end_reason')} at step {n}): "
-                            "--fresh to overwrite it, or --output DIR for a new directory")  # fmt: skip
+            raise UserError(
+                f"{out} holds a finished mission ({ck.get('end_reason')} at step {n}): "
+                "--fresh to overwrite it, or --output DIR for a new directory"
+            )
         raise UserError(
             f"{out} holds an unfinished mission (step {n}): --resume to continue it, --fresh to start over"
         )
@@ -219,8 +228,14 @@ def _fly(runner: MissionRunner, cfg: MissionConfig, quiet: bool) -> MissionResul
 
     from onboard.runtime import sinks
 
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[info]}"), TimeElapsedColumn(), refresh_per_second=4) as bar:  # fmt: skip
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+        refresh_per_second=4,
+    ) as bar:
         task = bar.add_task(
             f"mission {cfg.name}", total=cfg.budget, completed=runner.state.steps_taken, info=""
         )
@@ -240,10 +255,27 @@ def _report(summary: dict[str, Any], paths: dict[str, Path]) -> None:
     from rich.table import Table
 
     t = Table(title=f"mission {summary['mission']}: {summary['end_reason']}", show_header=False)
-    for key in ("steps", "found_pct", "targets_detected", "detector_garbage_lines", "explored_pct",
-                "flight_time_s", "distance_m", "tta_submitted", "tta_updates_applied", "tta_fallbacks",
-                "tta_latency_mean_s", "tta_staleness_steps_mean", "clock_speedup", "loop_lag_max_ms",
-                "loop_cpu_max_ms", "wall_s", "startup_s", "outputs_s", "total_wall_s"):  # fmt: skip
+    for key in (
+        "steps",
+        "found_pct",
+        "targets_detected",
+        "detector_garbage_lines",
+        "explored_pct",
+        "flight_time_s",
+        "distance_m",
+        "tta_submitted",
+        "tta_updates_applied",
+        "tta_fallbacks",
+        "tta_latency_mean_s",
+        "tta_staleness_steps_mean",
+        "clock_speedup",
+        "loop_lag_max_ms",
+        "loop_cpu_max_ms",
+        "wall_s",
+        "startup_s",
+        "outputs_s",
+        "total_wall_s",
+    ):
         v = summary.get(key)
         t.add_row(key, f"{v:.3f}" if isinstance(v, float) else str(v))
     for name, p in paths.items():

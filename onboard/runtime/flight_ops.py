@@ -55,8 +55,18 @@ def arrival_poll_s(distance_m: float, radius_m: float, speed_m_s: float) -> floa
 
 
 class FlightOps:
-    def __init__(self, cfg: MissionConfig, grid: GeoGrid, vehicle: Vehicle, clock: Clock, fence: Geofence,
-                 watch: TelemetryWatch, live: Liveness, log: EventLog, start_cell: tuple[int, int]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cfg: MissionConfig,
+        grid: GeoGrid,
+        vehicle: Vehicle,
+        clock: Clock,
+        fence: Geofence,
+        watch: TelemetryWatch,
+        live: Liveness,
+        log: EventLog,
+        start_cell: tuple[int, int],
+    ) -> None:
         self.cfg, self.grid, self.vehicle, self.clock = cfg, grid, vehicle, clock
         self.fence, self.watch, self.live, self.log = fence, watch, live, log
         self.start_cell = start_cell
@@ -95,8 +105,11 @@ class FlightOps:
                 if over and (speed is None or speed <= f.sense_max_speed_m_s):
                     return  # over the cell and slow enough to look
             if self.clock.now() > deadline:
-                raise MissionAbort(Reason.ARRIVAL_TIMEOUT, f"not at ({target.lat:.6f}, {target.lon:.6f}) "
-                                   f"{f.arrival_timeout_s:g} s after the expected arrival")  # fmt: skip
+                raise MissionAbort(
+                    Reason.ARRIVAL_TIMEOUT,
+                    f"not at ({target.lat:.6f}, {target.lon:.6f}) "
+                    f"{f.arrival_timeout_s:g} s after the expected arrival",
+                )
             await self.wait(arrival_poll_s(d, f.arrival_radius_m, f.speed_m_s))
 
     async def wait(self, seconds: float) -> None:
@@ -142,8 +155,11 @@ class FlightOps:
             await self.vehicle.confirm_geofence(self.fence.polygon())
         except VehicleError as exc:
             if not self.cfg.safety.software_fence_only:
-                raise MissionAbort(Reason.PREFLIGHT_REFUSED, f"{exc}; refusing to take off (safety."
-                                   "software_fence_only: true flies with the runtime's fence only)") from None  # fmt: skip
+                raise MissionAbort(
+                    Reason.PREFLIGHT_REFUSED,
+                    f"{exc}; refusing to take off (safety."
+                    "software_fence_only: true flies with the runtime's fence only)",
+                ) from None
             self.log(
                 "px4_fence_missing", level="WARNING", detail=f"{exc}; flying with the runtime's fence only"
             )
@@ -162,19 +178,29 @@ class FlightOps:
             return None
         est = preflight.estimate_flight(self.cfg, grid, cell, connectivity, pos, home, left)
         usable = preflight.usable_flight_s(self.cfg, tel.battery_pct)
-        self.log("energy_estimate", budget=left, flight_s=round(est.total_s, 1), usable_s=round(usable, 1),
-                 battery_pct=tel.battery_pct, endurance_min=f.endurance_min)  # fmt: skip
+        self.log(
+            "energy_estimate",
+            budget=left,
+            flight_s=round(est.total_s, 1),
+            usable_s=round(usable, 1),
+            battery_pct=tel.battery_pct,
+            endurance_min=f.endurance_min,
+        )
         if est.total_s <= usable:
             return None
         fits = preflight.max_budget(self.cfg, grid, cell, connectivity, pos, home, tel.battery_pct)
-        need = (f"budget {left} needs ~{est.total_s / 60:.1f} min of flight, the battery gives "
-                f"{usable / 60:.1f} min above the {self.cfg.safety.battery_reserve_pct:g} % reserve "
-                f"(flight.endurance_min {f.endurance_min:g})")  # fmt: skip
+        need = (
+            f"budget {left} needs ~{est.total_s / 60:.1f} min of flight, the battery gives "
+            f"{usable / 60:.1f} min above the {self.cfg.safety.battery_reserve_pct:g} % reserve "
+            f"(flight.endurance_min {f.endurance_min:g})"
+        )
         if f.energy_check == "cap" and fits > 0:
             self.log("budget_capped", budget=fits, detail=need)
             return fits
-        raise MissionAbort(Reason.PREFLIGHT_REFUSED, f"{need}: at most {fits} moves fit; use --budget {fits} "
-                                                     "or flight.energy_check: cap")  # fmt: skip
+        raise MissionAbort(
+            Reason.PREFLIGHT_REFUSED,
+            f"{need}: at most {fits} moves fit; use --budget {fits} or flight.energy_check: cap",
+        )
 
     # reactions ------------------------------------------------------------------------------
     async def react(self, reason: Reason, detail: str) -> None:
@@ -214,15 +240,23 @@ class FlightOps:
         home = tel.home or GeoPoint(*self.grid.cell_to_latlon(self.start_cell))
         pos = tel.position
         dist = self.grid.distance_m((pos.lat, pos.lon), (home.lat, home.lon)) if pos else 0.0
-        deadline = (self.clock.now() + preflight.leg_time_s(dist, self.cfg.flight.speed_m_s)
-                    + preflight.landing_time_s(self.cfg.safety.max_altitude_m) + LANDING_SLACK_S)  # fmt: skip
+        deadline = (
+            self.clock.now()
+            + preflight.leg_time_s(dist, self.cfg.flight.speed_m_s)
+            + preflight.landing_time_s(self.cfg.safety.max_altitude_m)
+            + LANDING_SLACK_S
+        )
         while self.clock.now() < deadline:
             tel = self.vehicle.telemetry()
             if not tel.armed and not tel.in_air:
                 pos = tel.position
                 away = self.grid.distance_m((pos.lat, pos.lon), (home.lat, home.lon)) if pos else None
-                self.log("landed", lat=pos.lat if pos else None, lon=pos.lon if pos else None,
-                         home_distance_m=None if away is None else round(away, 1))  # fmt: skip
+                self.log(
+                    "landed",
+                    lat=pos.lat if pos else None,
+                    lon=pos.lon if pos else None,
+                    home_distance_m=None if away is None else round(away, 1),
+                )
                 return
             await self.pause(LANDING_POLL_S)
         self.log("landing_timeout", detail=f"not landed and disarmed in time {what}")

@@ -50,8 +50,14 @@ class Progress:
     def values(self) -> dict[str, int | float]:
         """Progress as MAVLink named values (names of at most 10 characters)."""
         pct = 100.0 * self.step / self.budget if self.budget else 0.0
-        return {"STTA_STEP": self.step, "STTA_BUDG": self.budget, "STTA_FOUND": self.found,
-                "STTA_TTA": self.maps_applied, "STTA_TTAFB": self.fallbacks, "STTA_PCT": round(pct, 1)}  # fmt: skip
+        return {
+            "STTA_STEP": self.step,
+            "STTA_BUDG": self.budget,
+            "STTA_FOUND": self.found,
+            "STTA_TTA": self.maps_applied,
+            "STTA_TTAFB": self.fallbacks,
+            "STTA_PCT": round(pct, 1),
+        }
 
 
 def split_text(text: str, width: int = TEXT_WIDTH, max_lines: int = MAX_LINES) -> list[str]:
@@ -85,8 +91,11 @@ def describe(rec: dict[str, Any], p: Progress) -> list[GcsLine]:
     ev = rec.get("event")
     if ev == "mission_start":
         k = rec.get("resumed_at_step") or 0
-        text = (f"{PREFIX} resume {p.name} at {k}/{p.budget}" if k
-                else f"{PREFIX} start {p.name}: {p.budget} moves, {rec.get('planner')}")  # fmt: skip
+        text = (
+            f"{PREFIX} resume {p.name} at {k}/{p.budget}"
+            if k
+            else f"{PREFIX} start {p.name}: {p.budget} moves, {rec.get('planner')}"
+        )
         return _lines("NOTICE", text)
     if ev == "takeoff":
         return _lines("INFO", f"{PREFIX} takeoff to {_f(rec.get('altitude_m'), 'g')} m", keep=False)
@@ -96,11 +105,15 @@ def describe(rec: dict[str, Any], p: Progress) -> list[GcsLine]:
             "NOTICE", f"{PREFIX} target {p.found} at {lat},{lon} c{_f(rec.get('confidence'), '.2f')}"
         )
     if ev == "tta_applied":
-        return _lines("INFO", f"{PREFIX} TTA map {p.maps_applied} applied, step {rec.get('applied_step')}",
-                      keep=False)  # fmt: skip
+        return _lines(
+            "INFO", f"{PREFIX} TTA map {p.maps_applied} applied, step {rec.get('applied_step')}", keep=False
+        )
     if ev == "tta_fallback":
-        return _lines("NOTICE", f"{PREFIX} TTA fallback ({rec.get('reason')}) step {rec.get('step')}: map kept",
-                      keep=False)  # fmt: skip
+        return _lines(
+            "NOTICE",
+            f"{PREFIX} TTA fallback ({rec.get('reason')}) step {rec.get('step')}: map kept",
+            keep=False,
+        )
     if ev == "budget_capped":
         return _lines("NOTICE", f"{PREFIX} budget capped to {rec.get('budget')} moves (battery)")
     if ev == "budget_end":

@@ -69,5 +69,5 @@ class LoopLagMonitor:
                     "process_cpu_ms": round(1000 * p, 3),
                 }
                 for lag, t, c, p in self.worst
-            ],  # fmt: skip
+            ],
         }

@@ -78,11 +78,23 @@ class LiveMapState:
         self.progress = Progress(name=name, budget=budget)
         row, col = grid.cell_to_pixel(cast(Cell, tuple(start_cell)))
         self.doc: dict[str, Any] = {
-            "mission": name, "budget": budget, "step": 0, "found": 0, "battery_pct": None,
-            "status": "waiting for the mission", "map_version": 0, "map_step": None, "maps_applied": 0,
-            "fallbacks": 0, "track": [], "vehicle": None, "start": self._xy_px(row, col), "detections": [],
-            "events": [], "updated_wall": time.time(),
-        }  # fmt: skip
+            "mission": name,
+            "budget": budget,
+            "step": 0,
+            "found": 0,
+            "battery_pct": None,
+            "status": "waiting for the mission",
+            "map_version": 0,
+            "map_step": None,
+            "maps_applied": 0,
+            "fallbacks": 0,
+            "track": [],
+            "vehicle": None,
+            "start": self._xy_px(row, col),
+            "detections": [],
+            "events": [],
+            "updated_wall": time.time(),
+        }
         self.map_png: bytes | None = None
         self._map_wanted: int | None = -1  # a map file to load: -1 the newest, k the one applied at step k
 
@@ -100,8 +112,14 @@ class LiveMapState:
         d, ev = self.doc, rec.get("event")
         lines = follow(self.progress, rec)
         p = self.progress
-        d.update(step=p.step, budget=p.budget, found=p.found, maps_applied=p.maps_applied, fallbacks=p.fallbacks,
-                 battery_pct=p.battery_pct)  # fmt: skip
+        d.update(
+            step=p.step,
+            budget=p.budget,
+            found=p.found,
+            maps_applied=p.maps_applied,
+            fallbacks=p.fallbacks,
+            battery_pct=p.battery_pct,
+        )
         if ev == "mission_start":
             d["mission"], d["status"] = p.name, "starting"
             self._map_wanted = -1
@@ -167,8 +185,16 @@ class LiveMapState:
 
 
 class LiveMapServer:
-    def __init__(self, cfg: LiveMapConfig, grid: GeoGrid, satellite_rgb: np.ndarray | None, out_dir: Path,
-                 name: str, budget: int, start_cell: tuple[int, int]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cfg: LiveMapConfig,
+        grid: GeoGrid,
+        satellite_rgb: np.ndarray | None,
+        out_dir: Path,
+        name: str,
+        budget: int,
+        start_cell: tuple[int, int],
+    ) -> None:
         self.cfg = cfg
         self.token = cfg.token or (None if cfg.host in LOOPBACK else secrets.token_urlsafe(16))
         self.state = LiveMapState(grid, out_dir, name, budget, start_cell)
@@ -254,8 +280,15 @@ class LiveMapServer:
 
         self._stopping = asyncio.Event()
         app = web.Application(middlewares=[self._auth_middleware()])
-        app.add_routes([web.get("/", self._index), web.get("/tile.png", self._tile), web.get("/map.png", self._map),
-                        web.get("/state", self._state), web.get("/ws", self._ws)])  # fmt: skip
+        app.add_routes(
+            [
+                web.get("/", self._index),
+                web.get("/tile.png", self._tile),
+                web.get("/map.png", self._map),
+                web.get("/state", self._state),
+                web.get("/ws", self._ws),
+            ]
+        )
         runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await runner.setup()
         site = web.TCPSite(runner, self.cfg.host, self.cfg.port)
@@ -373,8 +406,9 @@ def serve_live_map(cfg: MissionConfig, parts: MissionParts, out_dir: Path) -> Li
     """Start the live map if the mission asks for it (live_map.enabled, --live-map); None if not."""
     if not cfg.live_map.enabled:
         return None
-    server = LiveMapServer(cfg.live_map, parts.grid, parts.satellite_rgb, out_dir, cfg.name, cfg.budget,
-                           parts.start_cell)  # fmt: skip
+    server = LiveMapServer(
+        cfg.live_map, parts.grid, parts.satellite_rgb, out_dir, cfg.name, cfg.budget, parts.start_cell
+    )
     server.start()
     parts.sinks.append(server)
     return server

@@ -119,8 +119,14 @@ class FrameInfo:
 class FrameRenderer:
     """Draws frames for one mission: `frame(score_map, info)` -> RGB (HEADER + map, + legend panel)."""
 
-    def __init__(self, frame_px: int, mission: str, planner: str, satellite_rgb: np.ndarray | None,
-                 has_ground_truth: bool) -> None:  # fmt: skip
+    def __init__(
+        self,
+        frame_px: int,
+        mission: str,
+        planner: str,
+        satellite_rgb: np.ndarray | None,
+        has_ground_truth: bool,
+    ) -> None:
         self.px, self.mission, self.planner = frame_px, mission, planner_title(planner)
         self.has_gt = has_ground_truth
         self.sat = None
@@ -175,7 +181,7 @@ class FrameRenderer:
                 lambda xy: draw_track(
                     p, np.array([[xy[0] - 9, xy[1] + 5], [xy[0] + 9, xy[1] - 5]], np.int32)
                 ),
-            ),  # fmt: skip
+            ),
             ("start", lambda xy: draw_start(p, xy)),
             ("vehicle", lambda xy: draw_vehicle(p, xy)),
             ("detection", lambda xy: draw_detection(p, xy)),

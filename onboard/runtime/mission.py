@@ -103,7 +103,11 @@ class MissionRunner:
         self.log = EventLog(self.run_dir.events, self.clock)
         for display in parts.sinks:
             self.log.subscribe(display)
-        self.maps, self.ckpt_file, self.track_file = MapFiles(self.run_dir), CheckpointFile(self.run_dir), TrackFile(self.run_dir)  # fmt: skip
+        self.maps, self.ckpt_file, self.track_file = (
+            MapFiles(self.run_dir),
+            CheckpointFile(self.run_dir),
+            TrackFile(self.run_dir),
+        )
         self.publish = Publisher(self.ckpt_file, EventRecords(self.log), self.track_file, self.maps)
         self.fence = Geofence(self.grid, self.cfg.safety.geofence_margin_m, self.cfg.safety.max_altitude_m)
         self.lag = LoopLagMonitor()
@@ -113,8 +117,17 @@ class MissionRunner:
             self.vehicle, self.clock, self.cfg.safety, self.fence, self.flight, self.log
         )
         self.watch.track_sink = lambda p: self.publish(TrackPoint(*p))
-        self.ops = FlightOps(self.cfg, self.grid, self.vehicle, self.clock, self.fence, self.watch, self.live,
-                             self.log, parts.start_cell)  # fmt: skip
+        self.ops = FlightOps(
+            self.cfg,
+            self.grid,
+            self.vehicle,
+            self.clock,
+            self.fence,
+            self.watch,
+            self.live,
+            self.log,
+            parts.start_cell,
+        )
         self.fusion = Fusion(
             self.grid, self.cfg.detections.min_confidence, self.cfg.detections.dedupe_radius_m
         )
@@ -130,8 +143,12 @@ class MissionRunner:
         self.map_versions: list[int] = [0]  # steps at which a map was applied (0: the initial map)
         self.current_map = np.asarray(parts.initial_map, dtype=np.float64)
         self._planner_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
-        self.state = EpisodeState(targets=np.zeros((0, 2)), start=parts.start_cell, budget=self.cfg.budget,
-                                  connectivity=parts.planner.connectivity)  # fmt: skip
+        self.state = EpisodeState(
+            targets=np.zeros((0, 2)),
+            start=parts.start_cell,
+            budget=self.cfg.budget,
+            connectivity=parts.planner.connectivity,
+        )
         parts.planner.reset(self.state, self.current_map, seed=self.cfg.seed)
         self.counts: list[int] = []  # new targets per trajectory entry (the TTA samples' c_i)
         self.budget_cap: int | None = None  # set by the pre-flight energy check (flight.energy_check: cap)
@@ -142,9 +159,15 @@ class MissionRunner:
             last_submit = self._restore(Checkpoint.from_json(checkpoint))
         self.scheduler: TTAScheduler | None = None
         if parts.tta_update is not None and self.cfg.tta.enabled:
-            self.scheduler = TTAScheduler(parts.tta_update, parts.tta_period_steps, parts.tta_deadline_s, self.log,
-                                          on_positive=self.cfg.tta.on_positive, n=self.grid.n,
-                                          last_submit_step=last_submit)  # fmt: skip
+            self.scheduler = TTAScheduler(
+                parts.tta_update,
+                parts.tta_period_steps,
+                parts.tta_deadline_s,
+                self.log,
+                on_positive=self.cfg.tta.on_positive,
+                n=self.grid.n,
+                last_submit_step=last_submit,
+            )
             if checkpoint is not None and checkpoint.get("tta"):
                 self.scheduler.stats.restore(checkpoint["tta"])
 
@@ -155,8 +178,14 @@ class MissionRunner:
     # ---------------------------------------------------------------------------------------
     async def run(self) -> MissionResult:
         t_wall0 = time.perf_counter()
-        self.log("mission_start", session=self.session, name=self.cfg.name, budget=self.cfg.budget,
-                 planner=self.cfg.planner, resumed_at_step=self.state.steps_taken)  # fmt: skip
+        self.log(
+            "mission_start",
+            session=self.session,
+            name=self.cfg.name,
+            budget=self.cfg.budget,
+            planner=self.cfg.planner,
+            resumed_at_step=self.state.steps_taken,
+        )
         if self.scheduler is not None:  # pre-flight, before lag is measured: one-off start-up costs
             self.scheduler.warm_up(self.state.position)
         # Move everything loaded so far (torch, models, scenario) out of the collector's reach: a
@@ -164,8 +193,10 @@ class MissionRunner:
         gc.collect()
         gc.freeze()
         self.started_wall = time.perf_counter()
-        tasks = [asyncio.create_task(self.lag.run(), name="loop-lag"),
-                 asyncio.create_task(self.live.run(), name="liveness")]  # fmt: skip
+        tasks = [
+            asyncio.create_task(self.lag.run(), name="loop-lag"),
+            asyncio.create_task(self.live.run(), name="liveness"),
+        ]
         try:
             try:
                 self.live.promise_wall(COMMAND_PROMISE_S)  # connecting (the vehicle's own timeouts bound it)
@@ -176,8 +207,11 @@ class MissionRunner:
                     except MissionAbort as abort:
                         await self._react(abort.reason, abort.detail)
                     except Exception as exc:  # a bug or an unexpected failure in flight: bring it back
-                        self.log("runtime_error", error=f"{type(exc).__name__}: {exc}",
-                                 traceback=traceback.format_exc()[-2000:])  # fmt: skip
+                        self.log(
+                            "runtime_error",
+                            error=f"{type(exc).__name__}: {exc}",
+                            traceback=traceback.format_exc()[-2000:],
+                        )
                         await self._react(Reason.RUNTIME_ERROR, f"{type(exc).__name__}: {exc}")
             except (VehicleError, OSError) as exc:  # connect / disconnect / detector socket failed
                 self.end_reason = self.end_reason or Reason.VEHICLE_ERROR
@@ -195,8 +229,13 @@ class MissionRunner:
             self.wall_s = self.wall_prev_s + time.perf_counter() - t_wall0
             self.publish(self._checkpoint(finished=self.end_reason is not None))
             self.ckpt_file.close()  # the final checkpoint is on disk before we return
-            self.log("mission_end", reason=self.end_reason, steps=self.state.steps_taken,
-                     wall_s=round(self.wall_s, 3), **self.lag.report())  # fmt: skip
+            self.log(
+                "mission_end",
+                reason=self.end_reason,
+                steps=self.state.steps_taken,
+                wall_s=round(self.wall_s, 3),
+                **self.lag.report(),
+            )
             self.log.close()
             self.track_file.close()
             self.finished = True
@@ -277,11 +316,21 @@ class MissionRunner:
         self.detections.extend(found)
         self.publish(self._checkpoint(finished=False))  # before anything else: a measurement is never lost
         pos, s = tel.position, self.scheduler.stats if self.scheduler else None
-        self.publish(StepTaken(step=step, cell=cell, new_targets=m.new_targets, detections=len(dets),
-                               lat=pos.lat if pos else None, lon=pos.lon if pos else None,
-                               battery_pct=tel.battery_pct, plan_ms=self.plan_ms, found=found,
-                               targets_detected=len(self.detections),
-                               tta=None if s is None else TTACounts(s.applied, s.fallbacks)))  # fmt: skip
+        self.publish(
+            StepTaken(
+                step=step,
+                cell=cell,
+                new_targets=m.new_targets,
+                detections=len(dets),
+                lat=pos.lat if pos else None,
+                lon=pos.lon if pos else None,
+                battery_pct=tel.battery_pct,
+                plan_ms=self.plan_ms,
+                found=found,
+                targets_detected=len(self.detections),
+                tta=None if s is None else TTACounts(s.applied, s.fallbacks),
+            )
+        )
         if self.scheduler is not None:
             samples = tta_samples(self.state.trajectory, self.counts)  # the bench's rule: start c = 0
             self.scheduler.on_step(step, samples, m.new_targets > 0)
@@ -307,17 +356,30 @@ class MissionRunner:
         s = self.scheduler.stats if self.scheduler else None
         tta = None
         if s is not None and self.scheduler is not None:
-            tta = {**s.report(), "latencies_s": list(s.latencies_s),
-                   "last_submit_step": self.scheduler.last_submit_step}  # fmt: skip
+            tta = {
+                **s.report(),
+                "latencies_s": list(s.latencies_s),
+                "last_submit_step": self.scheduler.last_submit_step,
+            }
         return Checkpoint(
-            mission=self.cfg.name, finished=finished, end_reason=self.end_reason, session=self.session,
-            start_cell=self.p.start_cell, trajectory=tuple(self.state.trajectory[: len(self.counts)]),
-            counts=tuple(self.counts), detections=tuple(self.detections), map_versions=tuple(self.map_versions),
-            tta=tta, flight_time_s=self.flight.flight_time_s, distance_m=self.flight.distance_m,
+            mission=self.cfg.name,
+            finished=finished,
+            end_reason=self.end_reason,
+            session=self.session,
+            start_cell=self.p.start_cell,
+            trajectory=tuple(self.state.trajectory[: len(self.counts)]),
+            counts=tuple(self.counts),
+            detections=tuple(self.detections),
+            map_versions=tuple(self.map_versions),
+            tta=tta,
+            flight_time_s=self.flight.flight_time_s,
+            distance_m=self.flight.distance_m,
             min_battery_pct=self.flight.min_battery_pct,
-            fusion=dict(vars(self.fusion.stats)), source_garbage=self.p.source.stats.garbage,
-            wall_s=self.wall_s, loop_lag_max_ms=self._lag_max_ms(),
-        )  # fmt: skip
+            fusion=dict(vars(self.fusion.stats)),
+            source_garbage=self.p.source.stats.garbage,
+            wall_s=self.wall_s,
+            loop_lag_max_ms=self._lag_max_ms(),
+        )
 
     def _lag_max_ms(self) -> float:
         return max(self.lag_prev_max_ms, 1000.0 * self.lag.max_lag_s)
@@ -326,18 +388,38 @@ class MissionRunner:
         """What the mission did so far (all sessions), for onboard.runtime.outputs."""
         ck = self._checkpoint(finished=self.end_reason is not None)
         return MissionResult(
-            run_dir=self.run_dir, name=self.cfg.name, planner=self.cfg.planner, budget=self.cfg.budget,
-            connectivity=self.state.connectivity, steps=self.state.steps_taken, end_reason=self.end_reason,
-            end_detail=self.end_detail, sessions=self.session, trajectory=ck.trajectory, counts=ck.counts,
-            detections=ck.detections, map_versions=ck.map_versions, grid=self.grid,
-            fence_polygon=tuple(self.fence.polygon()), fence_margin_m=self.fence.margin_m,
-            flight_time_s=self.flight.flight_time_s, distance_m=self.flight.distance_m,
-            min_battery_pct=self.flight.min_battery_pct, track=tuple(self.flight.track),
-            tta=None if self.scheduler is None else self.scheduler.stats.report(), loop_lag=self.lag.report(),
-            loop_lag_max_ms=self._lag_max_ms(), fusion=ck.fusion, detector_garbage_lines=ck.source_garbage,
-            clock_speedup=self.clock.rate, wall_s=self.wall_s, started_wall=self.started_wall,
-            gt_targets=self.p.gt_targets, gt_map=self.p.gt_map, satellite_rgb=self.p.satellite_rgb,
-        )  # fmt: skip
+            run_dir=self.run_dir,
+            name=self.cfg.name,
+            planner=self.cfg.planner,
+            budget=self.cfg.budget,
+            connectivity=self.state.connectivity,
+            steps=self.state.steps_taken,
+            end_reason=self.end_reason,
+            end_detail=self.end_detail,
+            sessions=self.session,
+            trajectory=ck.trajectory,
+            counts=ck.counts,
+            detections=ck.detections,
+            map_versions=ck.map_versions,
+            grid=self.grid,
+            fence_polygon=tuple(self.fence.polygon()),
+            fence_margin_m=self.fence.margin_m,
+            flight_time_s=self.flight.flight_time_s,
+            distance_m=self.flight.distance_m,
+            min_battery_pct=self.flight.min_battery_pct,
+            track=tuple(self.flight.track),
+            tta=None if self.scheduler is None else self.scheduler.stats.report(),
+            loop_lag=self.lag.report(),
+            loop_lag_max_ms=self._lag_max_ms(),
+            fusion=ck.fusion,
+            detector_garbage_lines=ck.source_garbage,
+            clock_speedup=self.clock.rate,
+            wall_s=self.wall_s,
+            started_wall=self.started_wall,
+            gt_targets=self.p.gt_targets,
+            gt_map=self.p.gt_map,
+            satellite_rgb=self.p.satellite_rgb,
+        )
 
     # resume ---------------------------------------------------------------------------------
     def _restore(self, ck: Checkpoint) -> int:
@@ -380,8 +462,14 @@ class MissionRunner:
             self.state.step(cell)
         self._replay_map(versions)
         if diverged is not None:
-            self.log("resume_replay_diverged", level="WARNING", step=diverged[0], planned=list(diverged[1]),
-                     flown=list(diverged[2]), detail="the planner would now choose differently; flown moves kept")  # fmt: skip
+            self.log(
+                "resume_replay_diverged",
+                level="WARNING",
+                step=diverged[0],
+                planned=list(diverged[1]),
+                flown=list(diverged[2]),
+                detail="the planner would now choose differently; flown moves kept",
+            )
 
     def _replay_map(self, versions: set[int]) -> None:
         step = self.state.steps_taken

@@ -60,12 +60,21 @@ def gt_metrics(r: MissionResult) -> tuple[dict[str, Any], EpisodeState | None]:
     figures: dict[str, Any] = {"found_pct": None, "found_pct_bot5": None, "found_pct_bot2": None}
     state = None
     if not traj:  # ended before the first measurement (no vehicle, refused take-off ...)
-        figures.update({"episodes": 1, "steps_to_first_mean": None, "explored_pct": 0.0,
-                        "rmse_first": None, "rmse_mid": None, "rmse_last": None})  # fmt: skip
+        figures.update(
+            {
+                "episodes": 1,
+                "steps_to_first_mean": None,
+                "explored_pct": 0.0,
+                "rmse_first": None,
+                "rmse_mid": None,
+                "rmse_last": None,
+            }
+        )
         return figures, None
     if r.gt_targets is not None:
-        state = EpisodeState(targets=r.gt_targets, start=traj[0], budget=r.budget,
-                             connectivity=r.connectivity)  # fmt: skip
+        state = EpisodeState(
+            targets=r.gt_targets, start=traj[0], budget=r.budget, connectivity=r.connectivity
+        )
         for cell in traj[1:]:
             state.step(cell)
         m = episode_metrics(state, initial_map=initial)
@@ -94,9 +103,18 @@ def mission_summary(r: MissionResult) -> dict[str, Any]:
     figures, state = gt_metrics(r)
     tta = r.tta or {}
     wall_s = round(r.wall_s, 3)
-    bench = {"suite": "mission", "split": r.name, "planner": r.planner, "budget": r.budget,
-             "tta": r.tta is not None, **{k: figures.get(k) for k in BENCH_FIGURES},
-             "found_pct_bot5": None, "found_pct_bot2": None, "episodes": 1, "wall_s": wall_s}  # fmt: skip
+    bench = {
+        "suite": "mission",
+        "split": r.name,
+        "planner": r.planner,
+        "budget": r.budget,
+        "tta": r.tta is not None,
+        **{k: figures.get(k) for k in BENCH_FIGURES},
+        "found_pct_bot5": None,
+        "found_pct_bot2": None,
+        "episodes": 1,
+        "wall_s": wall_s,
+    }
     summary = {
         "mission": r.name,
         "planner": r.planner,
@@ -135,12 +153,14 @@ def mission_summary(r: MissionResult) -> dict[str, Any]:
 
 # drawing ----------------------------------------------------------------------------------
 def frame_renderer(r: MissionResult) -> FrameRenderer:
-    return FrameRenderer(r.grid.frame_px, r.name, r.planner, r.satellite_rgb,
-                         has_ground_truth=r.gt_targets is not None)  # fmt: skip
+    return FrameRenderer(
+        r.grid.frame_px, r.name, r.planner, r.satellite_rgb, has_ground_truth=r.gt_targets is not None
+    )
 
 
-def render_frame(r: MissionResult, step: int, gt_found: set[int] | None = None,
-                 renderer: FrameRenderer | None = None) -> np.ndarray:  # fmt: skip
+def render_frame(
+    r: MissionResult, step: int, gt_found: set[int] | None = None, renderer: FrameRenderer | None = None
+) -> np.ndarray:
     """RGB image of the map in use at `step`, the track so far, detections so far, with header and legend."""
     renderer = renderer or frame_renderer(r)
     versions = list(r.map_versions)
@@ -157,8 +177,14 @@ def render_frame(r: MissionResult, step: int, gt_found: set[int] | None = None,
     if r.gt_targets is not None:
         found = gt_found or set()
         targets = [(int(tc), int(tr), t in found) for t, (tr, tc) in enumerate(r.gt_targets)]
-    info = FrameInfo(step=step, budget=r.budget, map_words=map_version_words(versions, version),
-                     track_px=track, detections_px=detections, targets_px=targets)  # fmt: skip
+    info = FrameInfo(
+        step=step,
+        budget=r.budget,
+        map_words=map_version_words(versions, version),
+        track_px=track,
+        detections_px=detections,
+        targets_px=targets,
+    )
     return renderer.frame(_load_map(r.run_dir, version), info)
 
 
@@ -193,8 +219,9 @@ def write_gif(frames: list[np.ndarray], path: Path) -> None:
 
     palette = gif_palette(frames)
     images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=GIF_FRAME_MS, loop=0,
-                   optimize=True)  # fmt: skip
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=GIF_FRAME_MS, loop=0, optimize=True
+    )
 
 
 def write_outputs(r: MissionResult, summary: dict[str, Any]) -> dict[str, Path]:
@@ -238,18 +265,40 @@ def geojson(r: MissionResult) -> dict[str, Any]:
         return [pts + [pts[0]]]
 
     feats = [
-        {"type": "Feature", "properties": {"kind": "search_area", "name": r.name},
-         "geometry": {"type": "Polygon", "coordinates": ring(r.grid.bounds.polygon())}},
-        {"type": "Feature", "properties": {"kind": "geofence", "margin_m": r.fence_margin_m},
-         "geometry": {"type": "Polygon", "coordinates": ring(r.fence_polygon)}},
-        {"type": "Feature", "properties": {"kind": "track", "source": "telemetry"},
-         "geometry": {"type": "LineString", "coordinates": [[lon, lat, alt] for _, lat, lon, alt in r.track]}},
-        {"type": "Feature", "properties": {"kind": "cells_visited", "steps": r.steps},
-         "geometry": {"type": "LineString", "coordinates": [list(reversed(r.grid.cell_to_latlon(c)))
-                                                              for c in r.trajectory]}},
-    ]  # fmt: skip
+        {
+            "type": "Feature",
+            "properties": {"kind": "search_area", "name": r.name},
+            "geometry": {"type": "Polygon", "coordinates": ring(r.grid.bounds.polygon())},
+        },
+        {
+            "type": "Feature",
+            "properties": {"kind": "geofence", "margin_m": r.fence_margin_m},
+            "geometry": {"type": "Polygon", "coordinates": ring(r.fence_polygon)},
+        },
+        {
+            "type": "Feature",
+            "properties": {"kind": "track", "source": "telemetry"},
+            "geometry": {
+                "type": "LineString",
+                "coordinates": [[lon, lat, alt] for _, lat, lon, alt in r.track],
+            },
+        },
+        {
+            "type": "Feature",
+            "properties": {"kind": "cells_visited", "steps": r.steps},
+            "geometry": {
+                "type": "LineString",
+                "coordinates": [list(reversed(r.grid.cell_to_latlon(c))) for c in r.trajectory],
+            },
+        },
+    ]
     for d in r.detections:
         props = {k: v for k, v in d.to_json().items() if k not in ("lat", "lon")}
-        feats.append({"type": "Feature", "properties": {"kind": "detection", **props},
-                      "geometry": {"type": "Point", "coordinates": [d.lon, d.lat]}})  # fmt: skip
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "detection", **props},
+                "geometry": {"type": "Point", "coordinates": [d.lon, d.lat]},
+            }
+        )
     return {"type": "FeatureCollection", "features": feats}

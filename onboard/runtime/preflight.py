@@ -58,8 +58,15 @@ def cell_step_m(grid: GeoGrid, connectivity: int) -> float:
     return step * math.sqrt(2.0) if connectivity == 8 else step
 
 
-def estimate_flight(cfg: MissionConfig, grid: GeoGrid, start_cell: tuple[int, int], connectivity: int,
-                    vehicle: tuple[float, float], home: tuple[float, float], budget: int) -> FlightEstimate:  # fmt: skip
+def estimate_flight(
+    cfg: MissionConfig,
+    grid: GeoGrid,
+    start_cell: tuple[int, int],
+    connectivity: int,
+    vehicle: tuple[float, float],
+    home: tuple[float, float],
+    budget: int,
+) -> FlightEstimate:
     f = cfg.flight
     start = grid.cell_to_latlon(start_cell)
     corners = grid.bounds.polygon()
@@ -81,8 +88,15 @@ def usable_flight_s(cfg: MissionConfig, battery_pct: float | None) -> float:
     return usable * cfg.flight.endurance_min * 60.0
 
 
-def max_budget(cfg: MissionConfig, grid: GeoGrid, start_cell: tuple[int, int], connectivity: int,
-               vehicle: tuple[float, float], home: tuple[float, float], battery_pct: float | None) -> int:  # fmt: skip
+def max_budget(
+    cfg: MissionConfig,
+    grid: GeoGrid,
+    start_cell: tuple[int, int],
+    connectivity: int,
+    vehicle: tuple[float, float],
+    home: tuple[float, float],
+    battery_pct: float | None,
+) -> int:
     """The largest budget whose estimated flight fits the usable battery (0 if none does)."""
     one = estimate_flight(cfg, grid, start_cell, connectivity, vehicle, home, 1)
     zero = one.total_s - one.legs_s
@@ -107,16 +121,19 @@ def format_distance(metres: float) -> str:
     return f"{metres / 1000.0:,.1f} km" if metres >= 10_000 else f"{metres:,.0f} m"
 
 
-def area_problem(grid: GeoGrid, max_transit_m: float, vehicle: tuple[float, float] | None,
-                 home: tuple[float, float] | None) -> str | None:  # fmt: skip
+def area_problem(
+    grid: GeoGrid, max_transit_m: float, vehicle: tuple[float, float] | None, home: tuple[float, float] | None
+) -> str | None:
     """Why the vehicle must not arm for this area, or None."""
     for what, point in (("vehicle", vehicle), ("home", home)):
         if point is None:
             continue
         d = distance_to_area_m(grid, point)
         if d > max_transit_m:
-            return (f"the {what} is {format_distance(d)} from the search area (flight.max_transit_m is "
-                    f"{format_distance(max_transit_m)}); refusing to arm")  # fmt: skip
+            return (
+                f"the {what} is {format_distance(d)} from the search area (flight.max_transit_m is "
+                f"{format_distance(max_transit_m)}); refusing to arm"
+            )
     if vehicle is None:
         return "the vehicle reports no position; refusing to arm"
     return None

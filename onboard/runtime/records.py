@@ -36,8 +36,14 @@ class FoundTarget:
     track_id: str | None
 
     def to_json(self) -> JsonDict:
-        return {"step": self.step, "lat": self.lat, "lon": self.lon, "confidence": self.confidence,
-                "stamp": self.stamp, "track_id": self.track_id}  # fmt: skip
+        return {
+            "step": self.step,
+            "lat": self.lat,
+            "lon": self.lon,
+            "confidence": self.confidence,
+            "stamp": self.stamp,
+            "track_id": self.track_id,
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> FoundTarget:

@@ -51,8 +51,12 @@ class RunDir:
     def outputs(self) -> dict[str, Path]:
         """The drawn outputs of a mission that measured at least once."""
         r = self.root
-        return {"map_start": r / "map_start.png", "map_end": r / "map_end.png", "gif": r / "mission.gif",
-                "geojson": r / "mission.geojson"}  # fmt: skip
+        return {
+            "map_start": r / "map_start.png",
+            "map_end": r / "map_end.png",
+            "gif": r / "mission.gif",
+            "geojson": r / "mission.geojson",
+        }
 
     def create(self) -> None:
         self.maps.mkdir(parents=True, exist_ok=True)

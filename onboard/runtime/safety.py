@@ -169,8 +169,15 @@ class FlightStats:
 class TelemetryWatch:
     """Samples telemetry every WATCH_PERIOD_S clock seconds; sets `tripped` with a reason."""
 
-    def __init__(self, vehicle: Vehicle, clock: Clock, cfg: SafetyConfig, fence: Geofence,
-                 stats: FlightStats | None = None, log: Callable[..., Any] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        clock: Clock,
+        cfg: SafetyConfig,
+        fence: Geofence,
+        stats: FlightStats | None = None,
+        log: Callable[..., Any] | None = None,
+    ) -> None:
         self.vehicle, self.clock, self.cfg, self.fence = vehicle, clock, cfg, fence
         self.stats = stats or FlightStats()
         self.log = log or (lambda *a, **k: None)

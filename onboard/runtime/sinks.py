@@ -67,12 +67,26 @@ class EventRecords:
 
     def __call__(self, record: Record) -> None:
         if isinstance(record, StepTaken):
-            self.log("step", step=record.step, cell=record.cell, new_targets=record.new_targets,
-                     detections=record.detections, lat=record.lat, lon=record.lon,
-                     battery_pct=record.battery_pct, plan_ms=round(record.plan_ms, 3))  # fmt: skip
+            self.log(
+                "step",
+                step=record.step,
+                cell=record.cell,
+                new_targets=record.new_targets,
+                detections=record.detections,
+                lat=record.lat,
+                lon=record.lon,
+                battery_pct=record.battery_pct,
+                plan_ms=round(record.plan_ms, 3),
+            )
             for d in record.found:
-                self.log("detection", step=d.step, lat=d.lat, lon=d.lon, confidence=d.confidence,
-                         track_id=d.track_id)  # fmt: skip
+                self.log(
+                    "detection",
+                    step=d.step,
+                    lat=d.lat,
+                    lon=d.lon,
+                    confidence=d.confidence,
+                    track_id=d.track_id,
+                )
         elif isinstance(record, SafetyReaction):
             self.log("safety_reaction", reason=record.reason, detail=record.detail, step=record.step)
 

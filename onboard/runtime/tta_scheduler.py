@@ -153,8 +153,12 @@ class TTAScheduler:
             self.log("tta_warmup_failed", error=f"{type(exc).__name__}: {exc}"[:200])
             return None
         latency = self.clock() - t0
-        self.log("tta_warmup", latency_s=round(latency, 4), deadline_s=self.deadline_s,
-                 over_deadline=latency > self.deadline_s)  # fmt: skip
+        self.log(
+            "tta_warmup",
+            latency_s=round(latency, 4),
+            deadline_s=self.deadline_s,
+            over_deadline=latency > self.deadline_s,
+        )
         return latency
 
     def take_new_map(self, step: int) -> np.ndarray | None:
@@ -165,8 +169,13 @@ class TTAScheduler:
         self._ready = None
         self.stats.applied += 1
         self.stats.staleness_steps.append(step - job.step)
-        self.log("tta_applied", job=job.id, submitted_step=job.step, applied_step=step,
-                 staleness_steps=step - job.step)  # fmt: skip
+        self.log(
+            "tta_applied",
+            job=job.id,
+            submitted_step=job.step,
+            applied_step=step,
+            staleness_steps=step - job.step,
+        )
         return m
 
     async def close(self) -> None:
@@ -190,14 +199,24 @@ class TTAScheduler:
     def _fallback(self, job: _Job, reason: str, latency_s: float, detail: str = "") -> None:
         self.stats.fallbacks += 1
         self.stats.fallback_reasons[reason] = self.stats.fallback_reasons.get(reason, 0) + 1
-        self.log("tta_fallback", job=job.id, step=job.step, reason=reason, latency_s=round(latency_s, 4),
-                 detail=detail[:200])  # fmt: skip
+        self.log(
+            "tta_fallback",
+            job=job.id,
+            step=job.step,
+            reason=reason,
+            latency_s=round(latency_s, 4),
+            detail=detail[:200],
+        )
 
     def _on_deadline(self, job: _Job, fut: asyncio.Future[UpdateResult]) -> None:
         if not fut.done():
             job.missed_deadline = True
-            self._fallback(job, "deadline", self.clock() - job.t_submit,
-                           f"no result within {self.deadline_s:g} s; last corrected map kept")  # fmt: skip
+            self._fallback(
+                job,
+                "deadline",
+                self.clock() - job.t_submit,
+                f"no result within {self.deadline_s:g} s; last corrected map kept",
+            )
 
     def _on_done(self, job: _Job, fut: asyncio.Future[UpdateResult]) -> None:
         latency = self.clock() - job.t_submit
@@ -221,8 +240,14 @@ class TTAScheduler:
             self.stats.rejected += 1
             self.stats.latencies_s.append(latency)
             why = result or Rejected("unspecified")
-            self.log("tta_rejected", job=job.id, step=job.step, latency_s=round(latency, 4), reason=why.reason,
-                     **why.detail)  # fmt: skip
+            self.log(
+                "tta_rejected",
+                job=job.id,
+                step=job.step,
+                latency_s=round(latency, 4),
+                reason=why.reason,
+                **why.detail,
+            )
             return
         problem = planner_map_problem(result, self.n)
         if problem is not None:

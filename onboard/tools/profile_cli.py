@@ -124,8 +124,9 @@ def planner_latencies(score_map: np.ndarray, n: int, steps: int) -> dict[str, di
         try:
             planner = make_planner(name)
             start = planner.start_cell((n // 2, n // 2), n)
-            state = EpisodeState(targets=np.zeros((0, 2)), start=start, budget=10**6, n=n,
-                                 connectivity=planner.connectivity)  # fmt: skip
+            state = EpisodeState(
+                targets=np.zeros((0, 2)), start=start, budget=10**6, n=n, connectivity=planner.connectivity
+            )
             planner.reset(state, score_map, seed=0)
 
             def decide(p: Planner = planner, st: EpisodeState = state) -> None:
@@ -135,8 +136,11 @@ def planner_latencies(score_map: np.ndarray, n: int, steps: int) -> dict[str, di
         except Exception as exc:  # noqa: BLE001 - e.g. a learned planner without its policy, or for another grid
             out[name] = {"unavailable": (str(exc).splitlines() or [type(exc).__name__])[0]}
             continue
-        out[name] = {"median_s": float(np.median(runs)), "p95_s": float(np.percentile(runs, 95)),
-                     "decisions": len(runs)}  # fmt: skip
+        out[name] = {
+            "median_s": float(np.median(runs)),
+            "p95_s": float(np.percentile(runs, 95)),
+            "decisions": len(runs),
+        }
     return out
 
 
@@ -192,8 +196,10 @@ def _trunk_precisions(
     wanted = [p for p in ("fp32", "int8" if not gpu else "fp16") if bundle.find("trunk", p)]
     head32 = open_session(bundle.path("head", "fp32"), providers, ort.threads, allow_spinning=ort.spin)
     say(f"timing the {', '.join(wanted)} trunks (interleaved, so load changes hit them alike)")
-    sessions = {p: open_session(bundle.path("trunk", p), providers, ort.trunk_threads, allow_spinning=ort.spin)
-                for p in wanted}  # fmt: skip
+    sessions = {
+        p: open_session(bundle.path("trunk", p), providers, ort.trunk_threads, allow_spinning=ort.spin)
+        for p in wanted
+    }
     runs: dict[str, list[float]] = {p: [] for p in wanted}
     patches: dict[str, list[np.ndarray]] = {p: [] for p in wanted}
     for px in pixels:
@@ -209,8 +215,11 @@ def _trunk_precisions(
                 runs[precision].extend(time_median(run_trunk, 1).runs_s)
     out: dict[str, dict[str, Any]] = {}
     for precision in wanted:
-        entry: dict[str, Any] = {"median_s": float(np.median(runs[precision])), "runs": len(runs[precision]),
-                 "file": bundle.path("trunk", precision).name}  # fmt: skip
+        entry: dict[str, Any] = {
+            "median_s": float(np.median(runs[precision])),
+            "runs": len(runs[precision]),
+            "file": bundle.path("trunk", precision).name,
+        }
         if precision != "fp32":
             lo, mean = cosine_stats(np.concatenate(patches["fp32"]), np.concatenate(patches[precision]))
             entry.update(patch_cosine_vs_fp32_min=lo, patch_cosine_vs_fp32_mean=mean)
@@ -240,9 +249,13 @@ def _precision_check(
     exact = TTAEngine(encoder, query, scope=engine.scope, last_k=args.last_k, regions=engine.regions)
     t = time_median(lambda: exact.update(samples, step), args.repeats, warmup=1)
     a, b = exact.update(samples, step), engine.update(samples, step)
-    return {"scope": engine.scope, "precision": engine.precision, "fp32_update_s": t.median_s,
-            "planner_map_max_abs_diff": float(np.abs(a - b).max()),
-            "planner_map_corr": float(np.corrcoef(a.ravel(), b.ravel())[0, 1])}  # fmt: skip
+    return {
+        "scope": engine.scope,
+        "precision": engine.precision,
+        "fp32_update_s": t.median_s,
+        "planner_map_max_abs_diff": float(np.abs(a - b).max()),
+        "planner_map_corr": float(np.corrcoef(a.ravel(), b.ravel())[0, 1]),
+    }
 
 
 def _first_maps(
@@ -280,9 +293,18 @@ print("PROBE " + json.dumps(runtime_probe(**json.loads(sys.argv[1]))))
 """
 
 
-def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scope: str, tta_precision: str,
-                  steps: int, positives: int, trunk_threads: int | None = None,
-                  spin: bool | None = None) -> dict[str, Any]:  # fmt: skip
+def runtime_probe(
+    bundle: str,
+    precision: str,
+    provider: str,
+    threads: int,
+    scope: str,
+    tta_precision: str,
+    steps: int,
+    positives: int,
+    trunk_threads: int | None = None,
+    spin: bool | None = None,
+) -> dict[str, Any]:
     """The runtime path alone, in a fresh process (what a mission holds): bundle, encoder at the
     profile's precision, first map, k-means regions, the TTA engine of the profile's scope and two
     updates, planner steps; its peak RSS and first-map time."""
@@ -315,9 +337,15 @@ def runtime_probe(bundle: str, precision: str, provider: str, threads: int, scop
     planner.reset(state, base.planner, seed=0)
     for _ in range(10):
         state.step(planner.next_cell(state))
-    return {"precision": precision, "scope": scope, "tta_precision": tta_precision, "threads": threads,
-            "first_map_cold_s": first, "peak_rss_mb_after_first_map": after_map,
-            "peak_rss_mb": peak_rss_mb()}  # fmt: skip
+    return {
+        "precision": precision,
+        "scope": scope,
+        "tta_precision": tta_precision,
+        "threads": threads,
+        "first_map_cold_s": first,
+        "peak_rss_mb_after_first_map": after_map,
+        "peak_rss_mb": peak_rss_mb(),
+    }
 
 
 @dataclass(frozen=True)
@@ -331,16 +359,23 @@ class OrtOptions:
     def encoder(self, bundle: ModelBundle, precision: str, providers: Sequence[str]) -> SatelliteEncoder:
         from onboard.vision.encoder import SatelliteEncoder
 
-        return SatelliteEncoder(bundle, precision, providers, intra_op_threads=self.threads,
-                                trunk_threads=self.trunk_threads, allow_spinning=self.spin)  # fmt: skip
+        return SatelliteEncoder(
+            bundle,
+            precision,
+            providers,
+            intra_op_threads=self.threads,
+            trunk_threads=self.trunk_threads,
+            allow_spinning=self.spin,
+        )
 
 
 def _run_probe(**kwargs: object) -> dict[str, Any]:
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-c", PROBE, json.dumps(kwargs)], capture_output=True, text=True,
-                          check=False)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", PROBE, json.dumps(kwargs)], capture_output=True, text=True, check=False
+    )
     line = next((x for x in proc.stdout.splitlines() if x.startswith("PROBE ")), None)
     if proc.returncode or line is None:
         tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
@@ -390,11 +425,20 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     torch.set_num_threads(threads)
     load_before = os.getloadavg()
     tiles, query = _tiles(args.tiles)
-    result: dict[str, Any] = {"profile": profile.name, "profile_tta_scope": profile.tta.scope, "machine": {
-        "cpus": os.cpu_count(), "threads": threads, "trunk_threads": trunk_threads,
-        "ort_spin_wait": profile.spin_wait, "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(), "torch": torch.__version__,
-        "load_avg_before": [round(x, 2) for x in load_before]}}  # fmt: skip
+    result: dict[str, Any] = {
+        "profile": profile.name,
+        "profile_tta_scope": profile.tta.scope,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "threads": threads,
+            "trunk_threads": trunk_threads,
+            "ort_spin_wait": profile.spin_wait,
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "torch": torch.__version__,
+            "load_avg_before": [round(x, 2) for x in load_before],
+        },
+    }
     tmp: tempfile.TemporaryDirectory[str] | None = None
     full_model: ClipVisionTransformer | None = None
     encoder: SatelliteEncoder | TorchTrunkEncoder
@@ -410,8 +454,11 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
                 f"bundle {bundle.root} has no {precision} trunk (profile {profile.name}); use --precision"
             )
         encoder = ort.encoder(bundle, precision, providers)
-        result["source"] = {"bundle": str(bundle.root), "name": bundle.manifest.name,
-                            "trunk": f"onnxruntime {providers[0]} {precision}"}  # fmt: skip
+        result["source"] = {
+            "bundle": str(bundle.root),
+            "name": bundle.manifest.name,
+            "trunk": f"onnxruntime {providers[0]} {precision}",
+        }
         cfg = bundle.manifest.vision_config
     else:
         model = _architecture(args)
@@ -437,8 +484,12 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
         full_model = model
     if query.shape != (cfg.projection_dim,):  # SynthAVS queries are 512-d; other widths: seeded random
         query = np.random.default_rng(0).normal(size=cfg.projection_dim).astype(np.float32)
-    result["architecture"] = {"layers": cfg.num_hidden_layers, "width": cfg.hidden_size,
-                              "tokens": cfg.num_tokens, "split_block": encoder.split_block}  # fmt: skip
+    result["architecture"] = {
+        "layers": cfg.num_hidden_layers,
+        "width": cfg.hidden_size,
+        "tokens": cfg.num_tokens,
+        "split_block": encoder.split_block,
+    }
 
     say("first score map (trunk + head + map)")
     first = time_median(lambda: (encoder.encode(tiles[0]), encoder.score_map(query)), 1)
@@ -456,8 +507,12 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     result.update(kmeans_s=km.median_s, kmeans_runs_s=list(km.runs_s), regions_k=regions.k)
 
     samples = random_walk_samples(cfg.grid, args.steps, args.positives, seed=0)
-    result["samples"] = {"count": len(samples), "unique_cells": len({c for c, _ in samples}),
-                         "positives": args.positives, "kind": "random walk, 4-connected, no reversals"}  # fmt: skip
+    result["samples"] = {
+        "count": len(samples),
+        "unique_cells": len({c for c, _ in samples}),
+        "positives": args.positives,
+        "kind": "random walk, 4-connected, no reversals",
+    }
     step = args.steps
     result["tta_update_s"], result["tta_update_runs_s"], result["tta_map_regen_s"] = {}, {}, {}
     tta_precision = args.tta_precision or profile.tta.precision
@@ -465,8 +520,9 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     pixels = preprocess_rgb(tiles[0], cfg.image_size)
     for scope in [s for s in scopes if s != "full"]:
         say(f"TTA update, scope {scope}")
-        engine = TTAEngine(encoder, query, scope=scope, last_k=args.last_k, regions=regions,
-                           precision=tta_precision)  # fmt: skip
+        engine = TTAEngine(
+            encoder, query, scope=scope, last_k=args.last_k, regions=regions, precision=tta_precision
+        )
 
         def update(engine: TTAEngine = engine) -> object:
             return engine.update(samples, step)
@@ -492,10 +548,18 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     result["peak_rss_mb_source"] = "this process, before the whole-encoder procedures"
     if args.bundle or tmp is not None:  # a mission's memory: the runtime path alone, in a fresh process
         say("runtime path in a fresh process (peak RSS)")
-        probe = _run_probe(bundle=str(bundle.root), precision=precision, provider=providers[0], threads=threads,
-                           trunk_threads=trunk_threads, spin=profile.spin_wait,
-                           scope=profile.tta.scope, tta_precision=tta_precision, steps=args.steps,
-                           positives=args.positives)  # fmt: skip
+        probe = _run_probe(
+            bundle=str(bundle.root),
+            precision=precision,
+            provider=providers[0],
+            threads=threads,
+            trunk_threads=trunk_threads,
+            spin=profile.spin_wait,
+            scope=profile.tta.scope,
+            tta_precision=tta_precision,
+            steps=args.steps,
+            positives=args.positives,
+        )
         result["runtime_path"] = probe
         result["peak_rss_mb_this_process"] = result["peak_rss_mb"]
         result["peak_rss_mb"] = probe["peak_rss_mb"]
@@ -576,11 +640,18 @@ def _render(result: dict[str, Any], console: Console, scope: str) -> None:
         row(f"TTA update, scope {name}{what}{ratio}", value, key)
     check = result.get("tta_precision_check")
     if check:
-        row(f"TTA update, scope {check['scope']} at fp32 ({check['precision']} map differs by <= "
-            f"{check['planner_map_max_abs_diff']:.3g})", check["fp32_update_s"])  # fmt: skip
+        row(
+            f"TTA update, scope {check['scope']} at fp32 ({check['precision']} map differs by <= "
+            f"{check['planner_map_max_abs_diff']:.3g})",
+            check["fp32_update_s"],
+        )
     row("reference update (whole encoder)", result["reference_update_s"])
-    row(f"speed-up vs reference (scope {scope})", result["speedup_vs_reference"], "min_speedup_vs_reference",
-        unit="")  # fmt: skip
+    row(
+        f"speed-up vs reference (scope {scope})",
+        result["speedup_vs_reference"],
+        "min_speedup_vs_reference",
+        unit="",
+    )
     row("k-means regions", result["kmeans_s"], "kmeans_s")
     row("planner step (IS)", result["planner_step_s"], "planner_step_s")
     for name, lat in result.get("planner_decision_s", {}).items():
@@ -639,12 +710,19 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument(
         "--trunk-threads", type=int, help="override the profile's trunk_threads (the trunk session)"
     )
-    p.add_argument("--arch-trunk", choices=("torch", "onnx"), default="torch",
-                   help="--arch: run the trunk in torch (default) or export it to a temporary ONNX bundle")  # fmt: skip
+    p.add_argument(
+        "--arch-trunk",
+        choices=("torch", "onnx"),
+        default="torch",
+        help="--arch: run the trunk in torch (default) or export it to a temporary ONNX bundle",
+    )
     p.add_argument("--split-block", type=int, help="--arch: first head block (default: the last block)")
     p.add_argument("--scopes", default=",".join(SCOPES), help=f"TTA scopes to time ({','.join(SCOPES)})")
-    p.add_argument("--tta-precision", choices=("fp32", "bf16"),
-                   help="override the profile's tta.precision (the new map's matmuls)")  # fmt: skip
+    p.add_argument(
+        "--tta-precision",
+        choices=("fp32", "bf16"),
+        help="override the profile's tta.precision (the new map's matmuls)",
+    )
     p.add_argument("--last-k", type=int, default=1, help="blocks adapted by scope last-k (1)")
     p.add_argument("--steps", type=int, default=150, help="trajectory length of the TTA sample set (150)")
     p.add_argument("--positives", type=int, default=4, help="positive samples in the trajectory (4)")

@@ -122,10 +122,11 @@ class MavsdkGcsLink:
                 changed = self.report.changed
                 values = (
                     self.report.progress_values()
-                    if self.report.progress.started and now >= progress_due
+                    if self.report.progress.started
+                    and now >= progress_due
                     and (changed or now - last_progress >= KEEPALIVE_PERIODS * period or stopping)
                     else None
-                )  # fmt: skip
+                )
             for line in lines:
                 self._send_text(line)
             if values is not None:

@@ -32,8 +32,14 @@ FAILSAFE_TEXT_S = 3.0  # a "Failsafe activated" STATUSTEXT this recent explains 
 class FaultMonitor:
     """Watches the telemetry for link loss and mode takeovers; `on_fault(fault)` runs once per fault."""
 
-    def __init__(self, streams: TelemetryStreams, link_timeout_s: float, mode_grace_s: float,
-                 link_settle_s: float, on_fault: Callable[[VehicleError], None]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        streams: TelemetryStreams,
+        link_timeout_s: float,
+        mode_grace_s: float,
+        link_settle_s: float,
+        on_fault: Callable[[VehicleError], None],
+    ) -> None:
         self.streams = streams
         self.link_timeout_s, self.mode_grace_s, self.link_settle_s = (
             link_timeout_s,
@@ -114,9 +120,12 @@ class FaultMonitor:
             self._regained = False
             commanded = "/".join(sorted(expected))
             if mode in PX4_FAILSAFE_MODES or self.streams.failsafe_text_age_s() < FAILSAFE_TEXT_S:
-                self.set_fault(VehicleFailsafe(
-                    f"PX4 failsafe switched to {mode} (commanded {commanded}){self.streams.last_text()}; "
-                    "stopped commanding"))  # fmt: skip
+                self.set_fault(
+                    VehicleFailsafe(
+                        f"PX4 failsafe switched to {mode} (commanded {commanded}){self.streams.last_text()}; "
+                        "stopped commanding"
+                    )
+                )
                 return
             self.set_fault(
                 VehicleModeTakeover(

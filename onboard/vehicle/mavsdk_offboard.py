@@ -28,16 +28,30 @@ class OffboardSetpoints:
     must end (a fault). `clock` times the carrot's progress (mission time: the vehicle's own
     time base); its cadence is wall time."""
 
-    def __init__(self, offboard: Any, clock: Clock, rate_hz: float, call: Callable[..., Awaitable[Any]],
-                 stopped: Callable[[], bool]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        offboard: Any,
+        clock: Clock,
+        rate_hz: float,
+        call: Callable[..., Awaitable[Any]],
+        stopped: Callable[[], bool],
+    ) -> None:
         self._offboard, self._clock, self._rate_hz = offboard, clock, rate_hz
         self._call, self._stopped = call, stopped
         self._wall = RealClock()
         self.active = False  # OFFBOARD started by us and not stopped since
         self._carrot: asyncio.Task[None] | None = None
 
-    async def fly_to(self, pos: GeoPoint, ned: Ned, target: GeoPoint, rel_alt: float, speed_m_s: float,
-                     yaw_now_deg: float, before_start: Callable[[], None]) -> None:  # fmt: skip
+    async def fly_to(
+        self,
+        pos: GeoPoint,
+        ned: Ned,
+        target: GeoPoint,
+        rel_alt: float,
+        speed_m_s: float,
+        yaw_now_deg: float,
+        before_start: Callable[[], None],
+    ) -> None:
         """Start (or re-aim) the carrot from the vehicle's position `pos` / `ned` towards `target`."""
         az, _, dist = GEOD.inv(pos.lon, pos.lat, target.lon, target.lat)
         goal = (

@@ -26,8 +26,9 @@ class TelemetryStreams:
     """Telemetry state fed by one task per MAVSDK stream. `on_change(kind)` runs after a mode,
     armed or connection update (kind: "flight_mode", "armed", "connection")."""
 
-    def __init__(self, clock: Clock, on_change: Callable[[str], None],
-                 wall: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+    def __init__(
+        self, clock: Clock, on_change: Callable[[str], None], wall: Callable[[], float] = time.monotonic
+    ) -> None:
         self.clock = clock
         self.wall = wall  # MAVLink's own time base (link timeouts, freshness): injectable for tests
         self.on_change = on_change
@@ -59,8 +60,10 @@ class TelemetryStreams:
         }
         self.last_position_wall = self.wall()
         loop = asyncio.get_running_loop()
-        return [loop.create_task(self._consume(name, stream, handler), name=f"mavsdk-{name}")
-                for name, (stream, handler) in streams.items()]  # fmt: skip
+        return [
+            loop.create_task(self._consume(name, stream, handler), name=f"mavsdk-{name}")
+            for name, (stream, handler) in streams.items()
+        ]
 
     async def _consume(self, name: str, stream: Any, handler: Callable[[Any], None]) -> None:
         try:
@@ -78,8 +81,9 @@ class TelemetryStreams:
         return self.wall() - self.last_position_wall
 
     def snapshot(self, link_timeout_s: float) -> Telemetry:
-        snap = replace(self.telem, status_texts=list(self.telem.status_texts),
-                       ground_speed_m_s=self.ground_speed_m_s)  # fmt: skip
+        snap = replace(
+            self.telem, status_texts=list(self.telem.status_texts), ground_speed_m_s=self.ground_speed_m_s
+        )
         if snap.armed and self.position_silent_s() > link_timeout_s:
             snap.connected = False  # heartbeats may still come, but the vehicle tells us nothing
         return snap

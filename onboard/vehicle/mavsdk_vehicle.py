@@ -118,8 +118,9 @@ class MavsdkVehicle(Vehicle):
     _wd_offboard: Offboard
     _wd_telemetry: TelemetrySync
 
-    def __init__(self, config: MavsdkVehicleConfig | None = None, clock: Clock | None = None,
-                 wall: Clock | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, config: MavsdkVehicleConfig | None = None, clock: Clock | None = None, wall: Clock | None = None
+    ) -> None:
         """`clock`: the mission's (telemetry stamps); `wall`: MAVLink's time base - the adapter's
         polls, deadlines, fault monitor and stall watchdog (real time; a fake clock in tests)."""
         self.config = config or MavsdkVehicleConfig()
@@ -127,8 +128,9 @@ class MavsdkVehicle(Vehicle):
         self._wall = wall or RealClock()
         self._streams = TelemetryStreams(self._clock, self._on_change, wall=self._wall.now)
         c = self.config
-        self._monitor = FaultMonitor(self._streams, c.link_timeout_s, c.mode_grace_s, c.link_settle_s,
-                                     self._on_fault)  # fmt: skip
+        self._monitor = FaultMonitor(
+            self._streams, c.link_timeout_s, c.mode_grace_s, c.link_settle_s, self._on_fault
+        )
         self._mavsdk: Mavsdk | None = None
         self._system: Any = None
         self._plugins: list[Any] = []
@@ -177,8 +179,13 @@ class MavsdkVehicle(Vehicle):
         )
         self._plugins = [self._action, self._telemetry, self._offboard, self._geofence]
         self._plugins += [self._wd_action, self._wd_offboard, self._wd_telemetry]
-        self._offboard_sp = OffboardSetpoints(self._offboard, self._clock, cfg.offboard_rate_hz, self._call,
-                                              stopped=lambda: self._monitor.fault is not None)  # fmt: skip
+        self._offboard_sp = OffboardSetpoints(
+            self._offboard,
+            self._clock,
+            cfg.offboard_rate_hz,
+            self._call,
+            stopped=lambda: self._monitor.fault is not None,
+        )
         self._streams.telem.connected = True
         self._tasks = self._streams.start(self._telemetry, self._system)
         self._tasks.append(asyncio.get_running_loop().create_task(self._watch(), name="mavsdk-monitor"))
@@ -313,8 +320,10 @@ class MavsdkVehicle(Vehicle):
         deadline = self._wall.now() + timeout_s
         while missing := self._streams.missing():
             if self._wall.now() > deadline:
-                raise VehicleError(f"vehicle not ready after {timeout_s:g} s: {', '.join(missing)}"
-                                   f"{self._streams.last_text()}")  # fmt: skip
+                raise VehicleError(
+                    f"vehicle not ready after {timeout_s:g} s: {', '.join(missing)}"
+                    f"{self._streams.last_text()}"
+                )
             await self._wall.sleep(POLL_S)
 
     async def _wait_until(self, cond: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -384,8 +393,15 @@ class MavsdkVehicle(Vehicle):
         if self.config.goto_method == "offboard":
             pos, ned = check_offboard_inputs(self._telem.position, self._streams.ned)
             assert self._offboard_sp is not None  # made by connect(), like the plugins
-            await self._offboard_sp.fly_to(pos, ned, target, rel_alt, speed_m_s, self._telem.attitude_rpy_deg[2],
-                                           before_start=lambda: self._monitor.expect({"OFFBOARD"}))  # fmt: skip
+            await self._offboard_sp.fly_to(
+                pos,
+                ned,
+                target,
+                rel_alt,
+                speed_m_s,
+                self._telem.attitude_rpy_deg[2],
+                before_start=lambda: self._monitor.expect({"OFFBOARD"}),
+            )
             return
         if not math.isfinite(self._streams.home_abs_alt_m):
             raise VehicleError("goto: no home position from the vehicle yet")
@@ -463,11 +479,19 @@ class MavsdkVehicle(Vehicle):
         await self._wall.sleep(FENCE_SETTLE_S)
         said = [t for t in self._streams.texts_since(self._arm_text_mark) if "geofence" in t.lower()]
         data = await self._call("geofence download", self._geofence.download_geofence)
-        kept = [[(p.latitude_deg, p.longitude_deg) for p in poly.points] for poly in data.polygons
-                if poly.fence_type == FenceType.INCLUSION]  # fmt: skip
-        same = any(len(k) == len(polygon) and all(
-            abs(a[0] - b[0]) <= FENCE_TOLERANCE_DEG and abs(a[1] - b[1]) <= FENCE_TOLERANCE_DEG
-            for a, b in zip(k, polygon, strict=True)) for k in kept)  # fmt: skip
+        kept = [
+            [(p.latitude_deg, p.longitude_deg) for p in poly.points]
+            for poly in data.polygons
+            if poly.fence_type == FenceType.INCLUSION
+        ]
+        same = any(
+            len(k) == len(polygon)
+            and all(
+                abs(a[0] - b[0]) <= FENCE_TOLERANCE_DEG and abs(a[1] - b[1]) <= FENCE_TOLERANCE_DEG
+                for a, b in zip(k, polygon, strict=True)
+            )
+            for k in kept
+        )
         if not same:
             why = (
                 said[-1] if said else f"vehicle holds {len(kept)} inclusion polygon(s), not the uploaded one"

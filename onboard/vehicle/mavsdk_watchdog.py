@@ -28,8 +28,13 @@ class StallWatchdog:
     `now` is the wall clock (a fake one in tests, which call `check()` instead of starting the
     thread); the thread runs `check()` every `period_s`."""
 
-    def __init__(self, timeout_s: float, on_expire: Callable[[float], None],
-                 period_s: float = STALL_WATCHDOG_PERIOD_S, now: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+    def __init__(
+        self,
+        timeout_s: float,
+        on_expire: Callable[[float], None],
+        period_s: float = STALL_WATCHDOG_PERIOD_S,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
         if not timeout_s > 0:
             raise ValueError(f"watchdog timeout must be > 0 s, got {timeout_s}")
         self.timeout_s = timeout_s

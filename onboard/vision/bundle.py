@@ -344,8 +344,11 @@ def extra_files(extra: dict[str, Any]) -> list[tuple[str, str, int | None]]:
     out = []
     for key, entry in extra.items():
         if isinstance(entry, dict) and "path" in entry:
-            _require(isinstance(entry.get("sha256"), str) and bool(_SHA256.match(entry["sha256"])),
-                     f"manifest extra.{key}", "a file needs its sha256 (64 hex digits)")  # fmt: skip
+            _require(
+                isinstance(entry.get("sha256"), str) and bool(_SHA256.match(entry["sha256"])),
+                f"manifest extra.{key}",
+                "a file needs its sha256 (64 hex digits)",
+            )
             out.append((str(entry["path"]), entry["sha256"], entry.get("bytes")))
     return out
 

@@ -137,15 +137,17 @@ class SatelliteEncoder(Encoder):
         self.logit_scale = m.logit_scale
         self.precision = precision
         trunk = intra_op_threads if trunk_threads is None else trunk_threads
-        self._trunk = open_session(bundle.path("trunk", precision), providers, trunk, inter_op_threads,
-                                   allow_spinning=allow_spinning)  # fmt: skip
+        self._trunk = open_session(
+            bundle.path("trunk", precision), providers, trunk, inter_op_threads, allow_spinning=allow_spinning
+        )
         self._head_session = None
         if head_runtime == "onnx":
             head_path = bundle.find("head", precision) or bundle.find("head", "fp32")
             if head_path is None:
                 raise UserError(f"bundle {bundle.root}: no ONNX head (use head_runtime='torch')")
-            self._head_session = open_session(head_path, providers, intra_op_threads, inter_op_threads,
-                                              allow_spinning=allow_spinning)  # fmt: skip
+            self._head_session = open_session(
+                head_path, providers, intra_op_threads, inter_op_threads, allow_spinning=allow_spinning
+            )
         self._base_head_state = {k: v.float() for k, v in bundle.head_state_dict().items()}
         self._torch_head: ClipVisionHead | None = None
         if head_runtime == "torch":
@@ -159,9 +161,14 @@ class SatelliteEncoder(Encoder):
     ) -> SatelliteEncoder:
         """The encoder a device profile asks for: provider, precision (default the profile's),
         `threads` for the head session, `trunk_threads` for the trunk, `spin_wait`."""
-        return cls(bundle, precision or profile.precision, (profile.execution_provider,),
-                   intra_op_threads=profile.threads, trunk_threads=profile.trunk_intra_op_threads,
-                   allow_spinning=profile.spin_wait)  # fmt: skip
+        return cls(
+            bundle,
+            precision or profile.precision,
+            (profile.execution_provider,),
+            intra_op_threads=profile.threads,
+            trunk_threads=profile.trunk_intra_op_threads,
+            allow_spinning=profile.spin_wait,
+        )
 
     def encode(self, rgb: np.ndarray) -> None:
         pre = self.bundle.manifest.preprocessing

@@ -47,8 +47,13 @@ def _mel_to_hz_htk(m: npt.ArrayLike) -> np.ndarray:
     return 700.0 * (10.0 ** (np.asarray(m, dtype=np.float64) / 2595.0) - 1.0)
 
 
-def mel_filters_htk(n_freqs: int = N_FFT // 2 + 1, n_mels: int = N_MELS, sr: int = SAMPLE_RATE,
-                    f_min: float = F_MIN, f_max: float = F_MAX) -> np.ndarray:  # fmt: skip
+def mel_filters_htk(
+    n_freqs: int = N_FFT // 2 + 1,
+    n_mels: int = N_MELS,
+    sr: int = SAMPLE_RATE,
+    f_min: float = F_MIN,
+    f_max: float = F_MAX,
+) -> np.ndarray:
     """(n_freqs, n_mels) triangular HTK-scale filters without area norm (torchaudio's defaults)."""
     mels = np.linspace(_hz_to_mel_htk(f_min), _hz_to_mel_htk(f_max), n_mels + 2)
     edges = _mel_to_hz_htk(mels)

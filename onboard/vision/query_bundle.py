@@ -58,9 +58,16 @@ def file_entry(root: Path, rel: str, role: str) -> dict[str, Any]:
     return {"path": rel, "role": role, "sha256": sha256_of(p), "bytes": p.stat().st_size}
 
 
-def write_query_manifest(root: Path, name: str, kind: str, embedding_dim: int, files: list[dict[str, Any]],
-                         preprocessing: dict[str, Any], parity: dict[str, Any],
-                         source: dict[str, Any]) -> None:  # fmt: skip
+def write_query_manifest(
+    root: Path,
+    name: str,
+    kind: str,
+    embedding_dim: int,
+    files: list[dict[str, Any]],
+    preprocessing: dict[str, Any],
+    parity: dict[str, Any],
+    source: dict[str, Any],
+) -> None:
     data = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,

@@ -18,9 +18,14 @@ from onboard.vision.query_bundle import load_query_bundle
 QUERY_KINDS = ("sound", "image", "text")
 
 
-def embed_query(bundle_dir: str | Path, kind: str, value: str | Path, seed: int = 0,
-                providers: Sequence[str] = ("CPUExecutionProvider",),
-                threads: int | None = None) -> np.ndarray:  # fmt: skip
+def embed_query(
+    bundle_dir: str | Path,
+    kind: str,
+    value: str | Path,
+    seed: int = 0,
+    providers: Sequence[str] = ("CPUExecutionProvider",),
+    threads: int | None = None,
+) -> np.ndarray:
     if kind not in QUERY_KINDS:
         raise UserError(f"query kind {kind!r} not one of {', '.join(QUERY_KINDS)}")
     bundle = load_query_bundle(bundle_dir)

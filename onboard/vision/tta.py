@@ -191,11 +191,18 @@ class TTAEngine:
             y0 = mlp.fc2(u0)
         # clone() outside inference mode: normal tensors, usable by autograd in the loss pass
         pre_mlp = rows.clone()
-        self._cache = {"normed": normed.clone(), "a0": a0.clone(), "z0": z0.clone(), "u0": u0.clone(),
-                       "y0": y0.clone()}  # fmt: skip
+        self._cache = {
+            "normed": normed.clone(),
+            "a0": a0.clone(),
+            "z0": z0.clone(),
+            "u0": u0.clone(),
+            "y0": y0.clone(),
+        }
         if self.precision == "bf16":  # the base weights of the two big matmuls, for _map_bf16
-            self._cache.update(w1_bf16=mlp.fc1.weight.detach().to(torch.bfloat16),
-                               w2_bf16=mlp.fc2.weight.detach().to(torch.bfloat16))  # fmt: skip
+            self._cache.update(
+                w1_bf16=mlp.fc1.weight.detach().to(torch.bfloat16),
+                w2_bf16=mlp.fc2.weight.detach().to(torch.bfloat16),
+            )
         self._mlp_modules = (ln2, mlp, proj)
         self.params = [*ln2.parameters(), *mlp.parameters(), *proj.parameters()]
         for p in self.params:

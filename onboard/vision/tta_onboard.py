@@ -41,8 +41,9 @@ MIN_GAIN_NATS = 1.0  # accept an update only if it explains the samples this muc
 NEWTON_ITERATIONS = 20
 
 
-def false_positive_floor(p0: np.ndarray, idx: np.ndarray, counts: np.ndarray, fp_per_step: float,
-                         floor: float = LOG_EPS) -> float:  # fmt: skip
+def false_positive_floor(
+    p0: np.ndarray, idx: np.ndarray, counts: np.ndarray, fp_per_step: float, floor: float = LOG_EPS
+) -> float:
     """The detector's false-positive rate in score units: fp_per_step / kappa, kappa = C / sum p0
     over the samples (detections per unit prior score); `floor` (the reference's 1e-6) for a
     perfect sensor. A report where the map says nothing lives is then explained as a likely
@@ -122,8 +123,9 @@ class HabitatTTA:
         return np.asarray(0.5 * (1.0 + np.tanh(0.5 * (self.z0 + self.basis @ beta))), dtype=np.float64)
 
     def _phi(self, idx: np.ndarray, counts: np.ndarray) -> float:
-        return false_positive_floor(self.scores(np.zeros_like(self.beta)), idx, counts, self.fp_per_step,
-                                    self.floor)  # fmt: skip
+        return false_positive_floor(
+            self.scores(np.zeros_like(self.beta)), idx, counts, self.fp_per_step, self.floor
+        )
 
     def update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         """A new planner map if the fit explains the samples better by min_gain nats, else None."""
@@ -136,8 +138,15 @@ class HabitatTTA:
             self._reject(step, "no_detections")
             return None
         patches, visits, summed = visit_table(idx, counts)
-        beta, gain = fit_readout(self.z0[patches], self.basis[patches], visits, summed, self._phi(idx, counts),
-                                 self.precision, NEWTON_ITERATIONS)  # fmt: skip
+        beta, gain = fit_readout(
+            self.z0[patches],
+            self.basis[patches],
+            visits,
+            summed,
+            self._phi(idx, counts),
+            self.precision,
+            NEWTON_ITERATIONS,
+        )
         if not gain >= self.min_gain:
             self._reject(step, "not_better", gain)
             return None
@@ -165,8 +174,14 @@ class OnboardTTA:
 
     mode = "onboard"
 
-    def __init__(self, engine: TTAEngine, base_probabilities: np.ndarray, min_gain: float = MIN_GAIN_NATS,
-                 fp_per_step: float = 0.0, floor: float = LOG_EPS) -> None:  # fmt: skip
+    def __init__(
+        self,
+        engine: TTAEngine,
+        base_probabilities: np.ndarray,
+        min_gain: float = MIN_GAIN_NATS,
+        fp_per_step: float = 0.0,
+        floor: float = LOG_EPS,
+    ) -> None:
         if min_gain < 0 or fp_per_step < 0:
             raise UserError("onboard TTA needs min_gain >= 0 and fp_per_step >= 0")
         self.engine, self.grid = engine, int(engine.grid)

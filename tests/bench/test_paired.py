@@ -17,8 +17,16 @@ from onboard.core.metrics import EpisodeMetrics
 
 def _ep(found_frac: float, quality: float | None, rmse_last: float | None = 0.3) -> EpisodeMetrics:
     fields = {f.name: None for f in dataclasses.fields(EpisodeMetrics)}
-    fields.update(found=0, total=10, found_frac=found_frac, map_quality=quality, explored_frac=0.4,
-                  rmse_first=0.3, rmse_mid=0.3, rmse_last=rmse_last)  # fmt: skip
+    fields.update(
+        found=0,
+        total=10,
+        found_frac=found_frac,
+        map_quality=quality,
+        explored_frac=0.4,
+        rmse_first=0.3,
+        rmse_mid=0.3,
+        rmse_last=rmse_last,
+    )
     return EpisodeMetrics(**fields)
 
 
@@ -67,8 +75,29 @@ def test_baseline_options_change_only_the_tta_arm():
 
 def test_cli_baseline_flies_both_arms_on_the_same_episodes(tmp_path, capsys):
     out = tmp_path / "b.json"
-    rc = main(["bench", "--suite", "synth", "--split", "out", "--planner", "is", "--budget", "40", "--episodes", "4",
-               "--workers", "1", "--tta", "--baseline", "no-tta", "--quiet", "--json", str(out)])  # fmt: skip
+    rc = main(
+        [
+            "bench",
+            "--suite",
+            "synth",
+            "--split",
+            "out",
+            "--planner",
+            "is",
+            "--budget",
+            "40",
+            "--episodes",
+            "4",
+            "--workers",
+            "1",
+            "--tta",
+            "--baseline",
+            "no-tta",
+            "--quiet",
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     summary = json.loads(out.read_text())
     p = summary["paired"]
@@ -83,6 +112,22 @@ def test_cli_baseline_flies_both_arms_on_the_same_episodes(tmp_path, capsys):
 
 
 def test_cli_baseline_equal_to_the_run_is_refused(capsys):
-    rc = main(["bench", "--suite", "synth", "--planner", "is", "--budget", "10", "--episodes", "1", "--workers", "1",
-               "--baseline", "no-tta", "--quiet"])  # fmt: skip
+    rc = main(
+        [
+            "bench",
+            "--suite",
+            "synth",
+            "--planner",
+            "is",
+            "--budget",
+            "10",
+            "--episodes",
+            "1",
+            "--workers",
+            "1",
+            "--baseline",
+            "no-tta",
+            "--quiet",
+        ]
+    )
     assert rc == 2 and "same arm as the run itself" in capsys.readouterr().err

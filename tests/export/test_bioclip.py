@@ -19,9 +19,19 @@ from onboard.vision.query_clip import ImageQueryEncoder, TextQueryEncoder, prepr
 from onboard.vision.query_tokenizer import ClipTokenizer
 
 MERGES = ["a n", "i m", "an im", "c o", "co r", "v u", "vu s</w>", "cor vus</w>", "a l", "al ia</w>"]
-CONFIG = OpenClipConfig(embed_dim=16, image_size=32, patch_size=8, vision_width=32, vision_layers=1,
-                        vision_head_width=16, context_length=16, vocab_size=512 + len(MERGES) + 2, text_width=24,
-                        text_heads=2, text_layers=1)  # fmt: skip
+CONFIG = OpenClipConfig(
+    embed_dim=16,
+    image_size=32,
+    patch_size=8,
+    vision_width=32,
+    vision_layers=1,
+    vision_head_width=16,
+    context_length=16,
+    vocab_size=512 + len(MERGES) + 2,
+    text_width=24,
+    text_heads=2,
+    text_layers=1,
+)
 
 
 @pytest.fixture(scope="module")

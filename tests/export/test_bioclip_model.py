@@ -16,23 +16,45 @@ from onboard.errors import UserError
 
 transformers = pytest.importorskip("transformers")
 
-SMALL = OpenClipConfig(embed_dim=16, image_size=32, patch_size=8, vision_width=32, vision_layers=2,
-                       vision_head_width=16, context_length=12, vocab_size=50, text_width=24, text_heads=2,
-                       text_layers=2)  # fmt: skip
+SMALL = OpenClipConfig(
+    embed_dim=16,
+    image_size=32,
+    patch_size=8,
+    vision_width=32,
+    vision_layers=2,
+    vision_head_width=16,
+    context_length=12,
+    vocab_size=50,
+    text_width=24,
+    text_heads=2,
+    text_layers=2,
+)
 
 
 def hf_clip(config: OpenClipConfig) -> transformers.CLIPModel:
     act = "quick_gelu" if config.quick_gelu else "gelu"
     cfg = transformers.CLIPConfig(
         projection_dim=config.embed_dim,
-        vision_config=dict(image_size=config.image_size, patch_size=config.patch_size, hidden_size=config.vision_width,
-                           num_hidden_layers=config.vision_layers, intermediate_size=4 * config.vision_width,
-                           num_attention_heads=config.vision_width // config.vision_head_width, hidden_act=act),
-        text_config=dict(vocab_size=config.vocab_size, hidden_size=config.text_width,
-                         num_hidden_layers=config.text_layers, intermediate_size=4 * config.text_width,
-                         num_attention_heads=config.text_heads, max_position_embeddings=config.context_length,
-                         hidden_act=act, eos_token_id=2),  # eos 2: transformers' legacy argmax pooling, as CLIP
-    )  # fmt: skip
+        vision_config=dict(
+            image_size=config.image_size,
+            patch_size=config.patch_size,
+            hidden_size=config.vision_width,
+            num_hidden_layers=config.vision_layers,
+            intermediate_size=4 * config.vision_width,
+            num_attention_heads=config.vision_width // config.vision_head_width,
+            hidden_act=act,
+        ),
+        text_config=dict(
+            vocab_size=config.vocab_size,
+            hidden_size=config.text_width,
+            num_hidden_layers=config.text_layers,
+            intermediate_size=4 * config.text_width,
+            num_attention_heads=config.text_heads,
+            max_position_embeddings=config.context_length,
+            hidden_act=act,
+            eos_token_id=2,
+        ),  # eos 2: transformers' legacy argmax pooling, as CLIP
+    )
     torch.manual_seed(0)
     model = transformers.CLIPModel(cfg).eval()
     with torch.no_grad():  # non-trivial layer norms and biases, so a swapped key would show
@@ -50,8 +72,13 @@ def to_open_clip(hf: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
             s, d = f"{src}.encoder.layers.{i}", f"{dst}.resblocks.{i}"
             out[f"{d}.attn.in_proj_weight"] = torch.cat([hf[f"{s}.self_attn.{n}_proj.weight"] for n in "qkv"])
             out[f"{d}.attn.in_proj_bias"] = torch.cat([hf[f"{s}.self_attn.{n}_proj.bias"] for n in "qkv"])
-            for a, b in (("self_attn.out_proj", "attn.out_proj"), ("layer_norm1", "ln_1"), ("layer_norm2", "ln_2"),
-                         ("mlp.fc1", "mlp.c_fc"), ("mlp.fc2", "mlp.c_proj")):  # fmt: skip
+            for a, b in (
+                ("self_attn.out_proj", "attn.out_proj"),
+                ("layer_norm1", "ln_1"),
+                ("layer_norm2", "ln_2"),
+                ("mlp.fc1", "mlp.c_fc"),
+                ("mlp.fc2", "mlp.c_proj"),
+            ):
                 out[f"{d}.{b}.weight"], out[f"{d}.{b}.bias"] = hf[f"{s}.{a}.weight"], hf[f"{s}.{a}.bias"]
 
     v = "vision_model"
@@ -104,9 +131,18 @@ def test_image_and_text_features_match_transformers_clip(quick_gelu):
 
 def test_state_dict_keys_are_open_clips():
     keys = set(OpenClipModel(SMALL).state_dict())
-    assert {"visual.conv1.weight", "visual.proj", "text_projection", "token_embedding.weight", "logit_scale",
-            "visual.transformer.resblocks.1.attn.in_proj_weight", "transformer.resblocks.0.mlp.c_proj.bias",
-            "visual.ln_post.weight", "ln_final.bias", "positional_embedding"} <= keys  # fmt: skip
+    assert {
+        "visual.conv1.weight",
+        "visual.proj",
+        "text_projection",
+        "token_embedding.weight",
+        "logit_scale",
+        "visual.transformer.resblocks.1.attn.in_proj_weight",
+        "transformer.resblocks.0.mlp.c_proj.bias",
+        "visual.ln_post.weight",
+        "ln_final.bias",
+        "positional_embedding",
+    } <= keys
     assert "attn_mask" not in keys  # a non-persistent buffer, as in open_clip
 
 

@@ -14,11 +14,28 @@ from onboard.vision.query_bundle import load_query_bundle
 
 transformers = pytest.importorskip("transformers")
 
-AUDIO = dict(depths=[1, 1], num_attention_heads=[2, 2], hidden_size=32, patch_embeds_hidden_size=16, window_size=8,
-             spec_size=256, num_mel_bins=64, enable_fusion=True, fusion_type="aff_2d", patch_stride=[4, 4],
-             projection_hidden_size=32)  # fmt: skip
-TEXT = dict(vocab_size=99, hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=37,
-            max_position_embeddings=64, projection_hidden_size=32)  # fmt: skip
+AUDIO = dict(
+    depths=[1, 1],
+    num_attention_heads=[2, 2],
+    hidden_size=32,
+    patch_embeds_hidden_size=16,
+    window_size=8,
+    spec_size=256,
+    num_mel_bins=64,
+    enable_fusion=True,
+    fusion_type="aff_2d",
+    patch_stride=[4, 4],
+    projection_hidden_size=32,
+)
+TEXT = dict(
+    vocab_size=99,
+    hidden_size=32,
+    num_hidden_layers=1,
+    num_attention_heads=2,
+    intermediate_size=37,
+    max_position_embeddings=64,
+    projection_hidden_size=32,
+)
 
 
 def _clap_dir(root, fusion=True):

@@ -12,9 +12,20 @@ from onboard.errors import UserError
 
 transformers = pytest.importorskip("transformers")
 
-AUDIO = dict(depths=[1, 1], num_attention_heads=[2, 2], hidden_size=32, patch_embeds_hidden_size=16, window_size=8,
-             spec_size=256, num_mel_bins=64, enable_fusion=True, fusion_type="aff_2d", patch_stride=[4, 4],
-             projection_hidden_size=32, projection_dim=16)  # fmt: skip
+AUDIO = dict(
+    depths=[1, 1],
+    num_attention_heads=[2, 2],
+    hidden_size=32,
+    patch_embeds_hidden_size=16,
+    window_size=8,
+    spec_size=256,
+    num_mel_bins=64,
+    enable_fusion=True,
+    fusion_type="aff_2d",
+    patch_stride=[4, 4],
+    projection_hidden_size=32,
+    projection_dim=16,
+)
 
 
 @pytest.fixture(scope="module")

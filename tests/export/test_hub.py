@@ -21,11 +21,29 @@ from onboard.vision.query_bundle import load_query_bundle
 transformers = pytest.importorskip("transformers")
 
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
-SAT = dict(image_size=56, patch_size=14, hidden_size=32, intermediate_size=64, num_hidden_layers=2,
-           num_attention_heads=4, projection_dim=16)  # fmt: skip
-AUDIO = dict(depths=[1, 1], num_attention_heads=[2, 2], hidden_size=32, patch_embeds_hidden_size=16, window_size=8,
-             spec_size=256, num_mel_bins=64, enable_fusion=True, fusion_type="aff_2d", patch_stride=[4, 4],
-             projection_hidden_size=32, projection_dim=16)  # fmt: skip
+SAT = dict(
+    image_size=56,
+    patch_size=14,
+    hidden_size=32,
+    intermediate_size=64,
+    num_hidden_layers=2,
+    num_attention_heads=4,
+    projection_dim=16,
+)
+AUDIO = dict(
+    depths=[1, 1],
+    num_attention_heads=[2, 2],
+    hidden_size=32,
+    patch_embeds_hidden_size=16,
+    window_size=8,
+    spec_size=256,
+    num_mel_bins=64,
+    enable_fusion=True,
+    fusion_type="aff_2d",
+    patch_stride=[4, 4],
+    projection_hidden_size=32,
+    projection_dim=16,
+)
 
 
 def put_snapshot(
@@ -81,8 +99,18 @@ def offline(monkeypatch):
 def test_models_get_offline_exports_the_three_bundles(hub_cache, offline, tmp_path, capsys):
     cache, vocab, sat, sound = hub_cache
     out = tmp_path / "bundles"
-    argv = ["models", "get", "--cache-dir", str(cache), "--out", str(out), "--vocab", str(vocab),
-            "--no-int8", "--no-fp16"]  # fmt: skip
+    argv = [
+        "models",
+        "get",
+        "--cache-dir",
+        str(cache),
+        "--out",
+        str(out),
+        "--vocab",
+        str(vocab),
+        "--no-int8",
+        "--no-fp16",
+    ]
     assert main(argv) == 0, capsys.readouterr().err
     sat_bundle = load_bundle(out / "sat")  # every sha256 verified
     m = sat_bundle.manifest
@@ -114,8 +142,9 @@ def test_models_get_offline_exports_the_three_bundles(hub_cache, offline, tmp_pa
     assert "derektan95/search-tta-sat" in capsys.readouterr().out
 
 
-def test_models_get_refuses_to_replace_a_bundle_and_download_only_exports_nothing(hub_cache, offline, tmp_path,
-                                                                                 capsys):  # fmt: skip
+def test_models_get_refuses_to_replace_a_bundle_and_download_only_exports_nothing(
+    hub_cache, offline, tmp_path, capsys
+):
     cache, *_ = hub_cache
     (tmp_path / "b" / "sat").mkdir(parents=True)
     (tmp_path / "b" / "sat" / "x").write_text("mine")
@@ -169,8 +198,13 @@ configs:
 
 def _episode(i: int, rng) -> dict:
     targets = rng.integers(20, 490, size=(int(rng.integers(3, 6)), 2)).tolist()
-    return {"id": i, "sat_key": f"{i}_1.0_2.0", "taxonomy": "Animalia Chordata Aves", "count": len(targets),
-            "target_positions": targets}  # fmt: skip
+    return {
+        "id": i,
+        "sat_key": f"{i}_1.0_2.0",
+        "taxonomy": "Animalia Chordata Aves",
+        "count": len(targets),
+        "target_positions": targets,
+    }
 
 
 @pytest.fixture
@@ -207,8 +241,12 @@ def avs_cache(tmp_path):
 def test_data_get_avs_bench_writes_what_the_benches_read(avs_cache, offline, tmp_path, capsys):
     cache, val_in, val_out, release = avs_cache
     out = tmp_path / "avs-bench"
-    assert main(["data", "get", "avs-bench", "--cache-dir", str(cache), "--out", str(out),
-                 "--maps", str(release)]) == 0  # fmt: skip
+    assert (
+        main(
+            ["data", "get", "avs-bench", "--cache-dir", str(cache), "--out", str(out), "--maps", str(release)]
+        )
+        == 0
+    )
     assert json.loads((out / "search_val_in.json").read_text()) == val_in
     assert json.loads((out / "search_val_out.json").read_text()) == val_out  # both shards, in order
     assert sorted(p.name for p in (out / "gt_maps_with_targets").iterdir()) == [
@@ -219,11 +257,26 @@ def test_data_get_avs_bench_writes_what_the_benches_read(avs_cache, offline, tmp
     from onboard.bench.avs import load_gt_map
 
     assert load_gt_map(str(out / "gt_maps_with_targets" / "MSK_0001.png"))[1].tolist() == [[104, 204]]
-    for argv in (["--suite", "avs-bench", "--split", "val_out", "--planner", "lawnmower"],
-                 ["--suite", "avs-gt", "--planner", "is"]):  # fmt: skip
+    for argv in (
+        ["--suite", "avs-bench", "--split", "val_out", "--planner", "lawnmower"],
+        ["--suite", "avs-gt", "--planner", "is"],
+    ):
         report = tmp_path / "r.json"
-        rc = main(["bench", *argv, "--budget", "16", "--data", str(out), "--workers", "1", "--quiet",
-                   "--json", str(report)])  # fmt: skip
+        rc = main(
+            [
+                "bench",
+                *argv,
+                "--budget",
+                "16",
+                "--data",
+                str(out),
+                "--workers",
+                "1",
+                "--quiet",
+                "--json",
+                str(report),
+            ]
+        )
         assert rc == 0, capsys.readouterr().err
         assert json.loads(report.read_text())["episodes"] == (7 if "avs-bench" in argv else 3)
 

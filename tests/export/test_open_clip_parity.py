@@ -27,8 +27,13 @@ from export.bioclip_model import load_open_clip
 from onboard.vision.query_bundle import load_query_bundle
 from onboard.vision.query_clip import TextQueryEncoder
 
-TORCHVISION_MODULES = ("torchvision", "torchvision.transforms", "torchvision.transforms.functional",
-                       "torchvision.ops", "torchvision.ops.misc")  # fmt: skip
+TORCHVISION_MODULES = (
+    "torchvision",
+    "torchvision.transforms",
+    "torchvision.transforms.functional",
+    "torchvision.ops",
+    "torchvision.ops.misc",
+)
 TEXTS = ("Animalia Chordata Aves Passeriformes Corvidae Corvus corax", "a photo of a Kingfisher, river bank!")
 
 

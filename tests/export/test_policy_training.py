@@ -28,8 +28,19 @@ def test_expert_rollout_labels_are_the_moves_taken():
 
 
 def test_tiny_run_checkpoints_and_resumes(tmp_path):
-    cfg = TrainConfig(out=str(tmp_path), episodes=2, val_episodes=1, dagger_rounds=1, dagger_episodes=1,
-                      budget=6, steps=2, batch=2, eval_every=2, val_states=4, checkpoint_every=1)  # fmt: skip
+    cfg = TrainConfig(
+        out=str(tmp_path),
+        episodes=2,
+        val_episodes=1,
+        dagger_rounds=1,
+        dagger_episodes=1,
+        budget=6,
+        steps=2,
+        batch=2,
+        eval_every=2,
+        val_states=4,
+        checkpoint_every=1,
+    )
     log = train(cfg, say=lambda *_: None)
     assert log["step"] == [1, 2] and len(log["val_acc"]) == 1
     assert (tmp_path / "data_0.npz").exists() and (tmp_path / "data_1.npz").exists()
@@ -52,9 +63,27 @@ def test_learning_rate_schedule():
 
 
 def test_cli_help_and_bad_input(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "onboard.cli", "export", "train-policy", "--help"],
-                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "onboard.cli", "export", "train-policy", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0 and "DAgger" in out.stdout and "--resume" in out.stdout
-    bad = subprocess.run([sys.executable, "-m", "onboard.cli", "export", "train-policy", "--out", str(tmp_path),
-                          "--beta", "2"], capture_output=True, text=True, timeout=60)  # fmt: skip
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "onboard.cli",
+            "export",
+            "train-policy",
+            "--out",
+            str(tmp_path),
+            "--beta",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode != 0 and "--beta" in (bad.stderr + bad.stdout)

@@ -104,8 +104,15 @@ class FaultyPlanner:
 # speedup=inf: simulated time advances by every sleep of every task, so it runs ahead while a
 # worker thread (planner, TTA) computes. Fine for tests that only need order; tests that time
 # a fault against the mission use a finite speed-up.
-def make_parts(cfg: MissionConfig, speedup: float = math.inf, tta=None, planner=None, vehicle_params=None,
-               period_steps: int = 5, deadline_s: float = 2.0) -> MissionParts:  # fmt: skip
+def make_parts(
+    cfg: MissionConfig,
+    speedup: float = math.inf,
+    tta=None,
+    planner=None,
+    vehicle_params=None,
+    period_steps: int = 5,
+    deadline_s: float = 2.0,
+) -> MissionParts:
     grid = GeoGrid(BOUNDS)
     clock = SimClock(speedup=speedup) if math.isinf(speedup) else PacedSimClock(speedup=speedup)
     home = GeoPoint(*grid.cell_to_latlon(tuple(cfg.start_cell)))

@@ -15,8 +15,16 @@ import subprocess
 import time
 from pathlib import Path
 
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync")  # fmt: skip
+FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
 START_TIMEOUT_S = 30.0
 
 
@@ -43,8 +51,14 @@ class Chromium:
 
         self.profile_dir.mkdir(parents=True, exist_ok=True)
         log = (self.profile_dir.parent / "chromium.log").open("wb")
-        cmd = [self.exe, *FLAGS, f"--user-data-dir={self.profile_dir}", "--remote-debugging-port=0",
-               f"--window-size={self.size[0]},{self.size[1]}", "about:blank"]  # fmt: skip
+        cmd = [
+            self.exe,
+            *FLAGS,
+            f"--user-data-dir={self.profile_dir}",
+            "--remote-debugging-port=0",
+            f"--window-size={self.size[0]},{self.size[1]}",
+            "about:blank",
+        ]
         self.proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         log.close()
         port_file = self.profile_dir / "DevToolsActivePort"

@@ -32,8 +32,17 @@ def test_geotiff_in_utm_gives_wgs84_bounds(tmp_path):
     p = tmp_path / "area.tif"
     data = np.random.default_rng(0).integers(0, 255, size=(3, 64, 64), dtype=np.uint8)
     # 64 px at 40 m in UTM 56S (Sydney): a 2.56 km square
-    with rasterio.open(p, "w", driver="GTiff", width=64, height=64, count=3, dtype="uint8", crs="EPSG:32756",
-                       transform=Affine(40, 0, 330000, 0, -40, 6260000)) as ds:  # fmt: skip
+    with rasterio.open(
+        p,
+        "w",
+        driver="GTiff",
+        width=64,
+        height=64,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:32756",
+        transform=Affine(40, 0, 330000, 0, -40, 6260000),
+    ) as ds:
         ds.write(data)
     rgb, bounds = read_geotiff(p)
     assert rgb.shape == (64, 64, 3) and np.array_equal(rgb[..., 0], data[0])

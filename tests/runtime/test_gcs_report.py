@@ -19,12 +19,16 @@ FLIGHT = [
     {"event": "tta_fallback", "job": 1, "step": 8, "reason": "deadline"},
     {"event": "step", "step": 9, "battery_pct": 19.0},
     {"event": "safety", "reason": "low_battery", "detail": "battery 19.0 % below reserve 20 %"},
-    {"event": "safety_reaction", "reason": "low_battery", "step": 9,
-     "detail": "battery 19.0 % below reserve 20 % (the vehicle reports 19.0 % of a 25-minute battery)"},
+    {
+        "event": "safety_reaction",
+        "reason": "low_battery",
+        "step": 9,
+        "detail": "battery 19.0 % below reserve 20 % (the vehicle reports 19.0 % of a 25-minute battery)",
+    },
     {"event": "return_to_launch"},
     {"event": "landed", "lat": 47.38, "lon": -122.12, "home_distance_m": 1.4},
     {"event": "mission_end", "reason": "low_battery", "steps": 9},
-]  # fmt: skip
+]
 
 
 def test_each_record_in_words_every_line_fits_one_statustext():
@@ -44,8 +48,14 @@ def test_each_record_in_words_every_line_fits_one_statustext():
         ("NOTICE", "STTA end low_battery: 9/64, 1 found"),
     ]
     assert all(len(text) <= TEXT_WIDTH for _, text in said)
-    assert r.progress.values() == {"STTA_STEP": 9, "STTA_BUDG": 64, "STTA_FOUND": 1, "STTA_TTA": 1,
-                                   "STTA_TTAFB": 1, "STTA_PCT": 14.1}  # fmt: skip
+    assert r.progress.values() == {
+        "STTA_STEP": 9,
+        "STTA_BUDG": 64,
+        "STTA_FOUND": 1,
+        "STTA_TTA": 1,
+        "STTA_TTAFB": 1,
+        "STTA_PCT": 14.1,
+    }
     assert all(len(name) <= 10 for name in r.progress.values())  # NAMED_VALUE names are char[10]
 
 
@@ -71,7 +81,8 @@ def test_budget_capped_by_the_battery_is_the_budget_shown():
     r = GcsReport(text_rate_hz=100.0, burst=100)
     r.observe(FLIGHT[0], 0.0)
     assert [x.text for x in r.observe({"event": "budget_capped", "budget": 40}, 0.0)] == [
-        "STTA budget capped to 40 moves (battery)"]  # fmt: skip
+        "STTA budget capped to 40 moves (battery)"
+    ]
     assert r.progress.values()["STTA_BUDG"] == 40
 
 
@@ -118,8 +129,9 @@ def fake_board(root, jiffies: list[list[int]], zones: dict[str, int]) -> None:
     lines = ["cpu  " + " ".join(str(sum(c[i] for c in jiffies)) for i in range(len(jiffies[0])))]
     lines += [f"cpu{i} " + " ".join(map(str, c)) for i, c in enumerate(jiffies)]
     (root / "proc" / "stat").write_text("\n".join(lines) + "\nintr 1 2 3\n")
-    (root / "proc" / "meminfo").write_text("MemTotal:        8000000 kB\nMemFree:  1000000 kB\n"
-                                           "MemAvailable:    6000000 kB\n")  # fmt: skip
+    (root / "proc" / "meminfo").write_text(
+        "MemTotal:        8000000 kB\nMemFree:  1000000 kB\nMemAvailable:    6000000 kB\n"
+    )
     for i, (kind, milli_c) in enumerate(zones.items()):
         z = root / "sys" / "class" / "thermal" / f"thermal_zone{i}"
         z.mkdir(parents=True, exist_ok=True)
@@ -129,8 +141,11 @@ def fake_board(root, jiffies: list[list[int]], zones: dict[str, int]) -> None:
 
 def test_board_status_from_a_jetson_like_tree(tmp_path):
     # user nice system idle iowait irq softirq
-    fake_board(tmp_path, [[100, 0, 100, 800, 0, 0, 0], [0, 0, 0, 1000, 0, 0, 0]],
-               {"CPU-therm": 51500, "GPU-therm": 47000, "Tboard_tegra": 39000})  # fmt: skip
+    fake_board(
+        tmp_path,
+        [[100, 0, 100, 800, 0, 0, 0], [0, 0, 0, 1000, 0, 0, 0]],
+        {"CPU-therm": 51500, "GPU-therm": 47000, "Tboard_tegra": 39000},
+    )
     (tmp_path / "sys" / "devices" / "gpu.0").mkdir(parents=True)
     (tmp_path / "sys" / "devices" / "gpu.0" / "load").write_text("346\n")
     board = BoardStatus(root=tmp_path, storage_path=tmp_path)

@@ -32,13 +32,32 @@ def records_of_a_short_flight(grid: GeoGrid) -> list[dict]:
     lat, lon = grid.cell_to_latlon((12, 12))
     lat1, lon1 = grid.cell_to_latlon((12, 13))
     return [
-        {"event": "mission_start", "t": 0.0, "name": "unit", "budget": 10, "planner": "is", "resumed_at_step": 0},
+        {
+            "event": "mission_start",
+            "t": 0.0,
+            "name": "unit",
+            "budget": 10,
+            "planner": "is",
+            "resumed_at_step": 0,
+        },
         {"event": "step", "t": 1.0, "step": 0, "lat": lat, "lon": lon, "battery_pct": 99.0},
         {"event": "step", "t": 8.0, "step": 1, "lat": lat1, "lon": lon1, "battery_pct": 98.5},
         {"event": "detection", "t": 8.0, "step": 1, "lat": lat1, "lon": lon1, "confidence": 0.9},
-        {"event": "tta_applied", "t": 9.0, "job": 0, "submitted_step": 1, "applied_step": 2, "staleness_steps": 1},
-        {"event": "safety_reaction", "t": 9.5, "reason": "low_battery", "detail": "battery 18.0 % below reserve 20 %"},
-    ]  # fmt: skip
+        {
+            "event": "tta_applied",
+            "t": 9.0,
+            "job": 0,
+            "submitted_step": 1,
+            "applied_step": 2,
+            "staleness_steps": 1,
+        },
+        {
+            "event": "safety_reaction",
+            "t": 9.5,
+            "reason": "low_battery",
+            "detail": "battery 18.0 % below reserve 20 %",
+        },
+    ]
 
 
 def test_state_follows_the_records_and_loads_each_applied_map_once_written(tmp_path):
@@ -146,8 +165,13 @@ def test_page_in_headless_chromium_updates_as_the_demo_flies(tmp_path):
     from onboard.runtime.outputs import mission_summary
 
     cfg = load_mission(DEMO_MISSION_FILE)
-    cfg = dataclasses.replace(cfg, budget=30, output_dir=tmp_path / "out", tta=dataclasses.replace(cfg.tta, period_steps=8, mode="reference"),
-                              live_map=LiveMapConfig(enabled=True, port=0))  # fmt: skip
+    cfg = dataclasses.replace(
+        cfg,
+        budget=30,
+        output_dir=tmp_path / "out",
+        tta=dataclasses.replace(cfg.tta, period_steps=8, mode="reference"),
+        live_map=LiveMapConfig(enabled=True, port=0),
+    )
     parts = build_parts(cfg, load_profile(cfg.profile), speedup=20.0)
     server = serve_live_map(cfg, parts, cfg.output_dir)
     assert server in parts.sinks and server.url.startswith("http://127.0.0.1:")
@@ -170,8 +194,11 @@ def test_page_in_headless_chromium_updates_as_the_demo_flies(tmp_path):
                 seen_steps.add(int(await browser.eval("document.body.dataset.step")))
                 await asyncio.sleep(0.05)
             summary = mission_summary(flight.result())
-            await browser.wait_for("document.getElementById('status').textContent.startsWith('mission ended')", 10,
-                                   "the mission's end")  # fmt: skip
+            await browser.wait_for(
+                "document.getElementById('status').textContent.startsWith('mission ended')",
+                10,
+                "the mission's end",
+            )
             page = await browser.eval("""({step: document.getElementById('step').textContent,
                 found: document.getElementById('found').textContent, shown: document.body.dataset.mapShown,
                 version: document.body.dataset.mapVersion, events: document.getElementById('events').innerText})""")

@@ -57,9 +57,24 @@ def test_mission_flies_budget_applies_tta_and_writes_outputs(tmp_path):
     np.testing.assert_allclose(runner.current_map, blob_map(centre=(15.0, 15.0)))
     assert summary["found_pct"] == pytest.approx(100.0 * summary["targets_detected"] / 5)
     assert summary["distance_m"] > 40 * 100 and summary["flight_time_s"] > 0
-    for key in ("mission", "planner", "budget", "tta", "found_pct", "steps_to_first_target", "explored_pct",
-                "rmse_first", "rmse_mid", "rmse_last", "wall_s", "flight_time_s", "distance_m",
-                "tta_updates_applied", "tta_fallbacks", "loop_lag_max_ms"):  # fmt: skip
+    for key in (
+        "mission",
+        "planner",
+        "budget",
+        "tta",
+        "found_pct",
+        "steps_to_first_target",
+        "explored_pct",
+        "rmse_first",
+        "rmse_mid",
+        "rmse_last",
+        "wall_s",
+        "flight_time_s",
+        "distance_m",
+        "tta_updates_applied",
+        "tta_fallbacks",
+        "loop_lag_max_ms",
+    ):
         assert key in summary
     from onboard.core.metrics import BENCH_KEYS
 
@@ -155,8 +170,10 @@ def test_no_command_outside_the_fence_or_above_the_altitude_limit(tmp_path):
             await runner.vehicle.arm()
             await runner.vehicle.takeoff(60.0)
             lat_out = BOUNDS.max_lat + 100.0 / 111_320.0  # 100 m north of the area: outside the 30 m margin
-            return [await attempt(GeoPoint(lat_out, BOUNDS.centre[1], 60.0)),
-                    await attempt(GeoPoint(*BOUNDS.centre, 101.0))]  # fmt: skip
+            return [
+                await attempt(GeoPoint(lat_out, BOUNDS.centre[1], 60.0)),
+                await attempt(GeoPoint(*BOUNDS.centre, 101.0)),
+            ]
 
     assert asyncio.run(main()) == ["geofence_block", "geofence_block"]
     lat_in = BOUNDS.max_lat + 20.0 / 111_320.0  # inside the margin: allowed
@@ -226,8 +243,14 @@ def test_external_detector_over_udp_garbage_is_counted_never_fatal(tmp_path):
     runner = MissionRunner(parts, cfg.output_dir)
     lat, lon = runner.grid.cell_to_latlon((12, 13))
     good = json.dumps({"t": 1.0, "conf": 0.9, "lat": lat, "lon": lon})
-    lines = [good, good, "{not json", json.dumps({"t": 1, "conf": 0.3, "lat": lat, "lon": lon}),
-             json.dumps({"t": 1, "conf": 0.9, "lat": BOUNDS.max_lat + 0.1, "lon": lon}), '{"t": 1, "conf": 0.9}']  # fmt: skip
+    lines = [
+        good,
+        good,
+        "{not json",
+        json.dumps({"t": 1, "conf": 0.3, "lat": lat, "lon": lon}),
+        json.dumps({"t": 1, "conf": 0.9, "lat": BOUNDS.max_lat + 0.1, "lon": lon}),
+        '{"t": 1, "conf": 0.9}',
+    ]
 
     def send():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -48,8 +48,13 @@ def test_every_parsed_key_is_documented_and_every_documented_key_is_parsed(tmp_p
         (tmp_path / name).write_bytes(b"x")
     (tmp_path / "bundle").mkdir()
     area = {"image": "area.png", "bounds": {"min_lat": 1, "max_lat": 1.02, "min_lon": 2, "max_lon": 2.02}}
-    queries = [{"embedding": "q.npy"}, {"name": "target"}, {"image": "photo.jpg", "encoder": "bundle"},
-               {"text": "Animalia", "encoder": "bundle"}, {"sound": "call.wav", "encoder": "bundle"}]  # fmt: skip
+    queries = [
+        {"embedding": "q.npy"},
+        {"name": "target"},
+        {"image": "photo.jpg", "encoder": "bundle"},
+        {"text": "Animalia", "encoder": "bundle"},
+        {"sound": "call.wav", "encoder": "bundle"},
+    ]
     assert {next(iter(q)) for q in queries} == set(QUERY_KINDS)  # one mission per query kind
     missions = [{"scenario": {"synthavs": {"split": "in"}}}] + [{"area": area, "query": q} for q in queries]
     documented = documented_keys()

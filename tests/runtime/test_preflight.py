@@ -64,8 +64,12 @@ def test_too_big_a_budget_is_refused_before_arming_or_capped(tmp_path):
     assert 0 < fits < 400
 
     (tmp_path / "cap").mkdir()
-    capped = mission_cfg(tmp_path / "cap", budget=400, flight={"endurance_min": 10.0, "energy_check": "cap"},
-                         output_dir=str(tmp_path / "cap" / "out"))  # fmt: skip
+    capped = mission_cfg(
+        tmp_path / "cap",
+        budget=400,
+        flight={"endurance_min": 10.0, "energy_check": "cap"},
+        output_dir=str(tmp_path / "cap" / "out"),
+    )
     runner = MissionRunner(make_parts(capped, speedup=400), capped.output_dir)
     summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "budget_end" and summary["steps"] == fits

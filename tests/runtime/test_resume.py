@@ -41,7 +41,9 @@ def step_events(out: Path) -> list[dict]:
 def test_killed_mission_resumes_without_losing_measurements(tmp_path):
     cfg = mission_cfg(tmp_path, budget=60)
     out = cfg.output_dir
-    proc = subprocess.Popen([sys.executable, "-c", WORKER.format(tests=str(TESTS_DIR.parent), tmp=str(tmp_path))])
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WORKER.format(tests=str(TESTS_DIR.parent), tmp=str(tmp_path))]
+    )
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:

@@ -31,8 +31,7 @@ def test_run_end_to_end_applies_tta_and_reports_loop_lag(tmp_path, bundle, capsy
     """The reference mode applies every update that passes the guard (the onboard mode may reject
     them all on a short random-weight mission: the next test)."""
     m = mission(tmp_path, bundle, tta_mode="reference")
-    rc = main(["run", "--mission", str(m), "--quiet", "--speedup", "100",
-               "--json", str(tmp_path / "s.json")])  # fmt: skip
+    rc = main(["run", "--mission", str(m), "--quiet", "--speedup", "100", "--json", str(tmp_path / "s.json")])
     assert rc == 0
     out = tmp_path / "out"
     summary = json.loads((out / "summary.json").read_text())
@@ -104,9 +103,11 @@ def test_query_encoders_not_in_the_bundle_give_a_clear_error(tmp_path, bundle, c
     cv2.imwrite(str(img), np.full((64, 64, 3), 120, np.uint8))
     (tmp_path / "bird.jpg").write_bytes(b"jpg")
     p = tmp_path / "m.yaml"
-    p.write_text(f"area: {{image: area.png, bounds: {{min_lat: 1, max_lat: 1.02, min_lon: 2, max_lon: 2.02}}}}\n"
-                 f"query: {{image: bird.jpg}}\nmodel: {{bundle: {bundle}}}\nsim: {{targets: [[10, 10]]}}\n"
-                 f"output_dir: {tmp_path / 'o'}\n")  # fmt: skip
+    p.write_text(
+        f"area: {{image: area.png, bounds: {{min_lat: 1, max_lat: 1.02, min_lon: 2, max_lon: 2.02}}}}\n"
+        f"query: {{image: bird.jpg}}\nmodel: {{bundle: {bundle}}}\nsim: {{targets: [[10, 10]]}}\n"
+        f"output_dir: {tmp_path / 'o'}\n"
+    )
     assert main(["run", "--mission", str(p), "--quiet"]) == 2
     assert "no image query encoder" in capsys.readouterr().err
     p.write_text(p.read_text().replace("image: bird.jpg", "name: target").replace("budget", "x"))

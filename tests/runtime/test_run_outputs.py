@@ -31,8 +31,10 @@ def bundle(tmp_path_factory):
 
 def mission(tmp_path, bundle, extra=""):
     p = tmp_path / "mission.yaml"
-    p.write_text(f"name: out\nscenario: {{synthavs: {{split: out, index: 3}}}}\nmodel: {{bundle: {bundle}}}\n"
-                 f"budget: 6\ntta: {{enabled: false}}\noutput_dir: {tmp_path / 'out'}\n{extra}")  # fmt: skip
+    p.write_text(
+        f"name: out\nscenario: {{synthavs: {{split: out, index: 3}}}}\nmodel: {{bundle: {bundle}}}\n"
+        f"budget: 6\ntta: {{enabled: false}}\noutput_dir: {tmp_path / 'out'}\n{extra}"
+    )
     return p
 
 
@@ -121,18 +123,36 @@ def _colour_present(img: np.ndarray, rgb) -> bool:
 
 def test_frame_has_header_legend_and_every_symbol():
     renderer = FrameRenderer(512, "m", "is", None, has_ground_truth=True)
-    info = FrameInfo(step=3, budget=10, map_words="initial map", track_px=np.array([[40, 40], [80, 40]], np.int32),
-                     detections_px=[(200, 200)], targets_px=[(300, 300, True), (400, 100, False)])  # fmt: skip
+    info = FrameInfo(
+        step=3,
+        budget=10,
+        map_words="initial map",
+        track_px=np.array([[40, 40], [80, 40]], np.int32),
+        detections_px=[(200, 200)],
+        targets_px=[(300, 300, True), (400, 100, False)],
+    )
     img = renderer.frame(np.zeros((24, 24)), info)
     assert img.shape == (HEADER_PX + 512, 512 + PANEL_PX, 3)
     header, panel, body = img[:HEADER_PX], img[HEADER_PX:, 512:], img[HEADER_PX:, :512]
     assert (header != map_render.DARK).any(axis=-1).sum() > 500  # text drawn
     scale = map_render.colour_map(np.array([[0.0, 1.0]]))[0]
-    for colour in (*scale, map_render.START, map_render.VEHICLE, map_render.DETECTION,
-                   map_render.TARGET_FOUND, map_render.TARGET_MISSED):  # fmt: skip
+    for colour in (
+        *scale,
+        map_render.START,
+        map_render.VEHICLE,
+        map_render.DETECTION,
+        map_render.TARGET_FOUND,
+        map_render.TARGET_MISSED,
+    ):
         assert _colour_present(panel, colour), colour  # the legend shows it ...
-    for colour in (map_render.START, map_render.VEHICLE, map_render.DETECTION, map_render.TARGET_FOUND,
-                   map_render.TARGET_MISSED, map_render.TRACK):  # fmt: skip
+    for colour in (
+        map_render.START,
+        map_render.VEHICLE,
+        map_render.DETECTION,
+        map_render.TARGET_FOUND,
+        map_render.TARGET_MISSED,
+        map_render.TRACK,
+    ):
         assert _colour_present(body, colour), colour  # ... and so does the map
     no_gt = FrameRenderer(512, "m", "is", None, has_ground_truth=False).frame(
         np.zeros((24, 24)), FrameInfo(3, 10, "initial map", info.track_px, [], [])

@@ -131,12 +131,25 @@ def watch_over(centre_offset_m: float = 0.0, **tel_fields):
     grid = GeoGrid(BOUNDS)
     clock = FakeClock(start=100.0)
     lat, lon = grid.local_to_latlon(centre_offset_m, 0.0)
-    tel = Telemetry(position=GeoPoint(lat, lon, 60.0), battery_pct=80.0, armed=True, in_air=True,
-                    connected=True, stamp=clock.now(), **tel_fields)  # fmt: skip
+    tel = Telemetry(
+        position=GeoPoint(lat, lon, 60.0),
+        battery_pct=80.0,
+        armed=True,
+        in_air=True,
+        connected=True,
+        stamp=clock.now(),
+        **tel_fields,
+    )
     log: list[tuple[str, dict]] = []
     stats = FlightStats()
-    watch = TelemetryWatch(FakeVehicle(tel), clock, SafetyConfig(), Geofence(grid, 30.0, 120.0), stats,
-                           lambda event, **kw: log.append((event, kw)))  # fmt: skip
+    watch = TelemetryWatch(
+        FakeVehicle(tel),
+        clock,
+        SafetyConfig(),
+        Geofence(grid, 30.0, 120.0),
+        stats,
+        lambda event, **kw: log.append((event, kw)),
+    )
     points: list[tuple[float, float, float, float]] = []
     watch.track_sink = points.append
     return watch, tel, clock, log, points
@@ -196,13 +209,13 @@ def test_checks_wait_for_the_flight_then_trip_once_with_the_first_reason():
             lambda w, t: setattr(t, "position", GeoPoint(*w.fence.grid.local_to_latlon(5000.0, 0.0), 60.0)),
             Reason.GEOFENCE_BREACH,
             "outside the search area",
-        ),  # fmt: skip
+        ),
         (lambda w, t: setattr(t, "connected", False), Reason.LINK_LOST, "vehicle reports no connection"),
         (
             lambda w, t: setattr(w.vehicle, "fault", VehicleFailsafe("PX4 failsafe switched to RTL")),
             Reason.PX4_FAILSAFE,
             "switched to RTL",
-        ),  # fmt: skip
+        ),
         (
             lambda w, t: setattr(w.vehicle, "fault", VehicleWatchdogExpired("starved")),
             Reason.WATCHDOG,

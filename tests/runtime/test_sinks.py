@@ -31,14 +31,45 @@ from onboard.runtime.sinks import (
 )
 
 FOUND = FoundTarget(3, -33.79, 151.21, 0.9, 40.0, "t1")
-STEP = StepTaken(step=3, cell=(4, 5), new_targets=1, detections=2, lat=-33.79, lon=151.21, battery_pct=88.0,
-                 plan_ms=1.23456, found=(FOUND,), targets_detected=1, tta=TTACounts(1, 0))  # fmt: skip
-CKPT = Checkpoint(mission="m", finished=False, end_reason=None, session=1, start_cell=(4, 4),
-                  trajectory=((4, 4),), counts=(0,), detections=(), map_versions=(0,), tta=None,
-                  flight_time_s=0.0, distance_m=0.0, min_battery_pct=None, fusion={}, source_garbage=0,
-                  wall_s=0.0, loop_lag_max_ms=0.0)  # fmt: skip
-EVERY = [CKPT, STEP, MapApplied(3, np.eye(24)), TrackPoint(12.3456, -33.79, 151.21, 20.004),
-         SafetyReaction(Reason.LINK_LOST, "no heartbeat", 3)]  # fmt: skip
+STEP = StepTaken(
+    step=3,
+    cell=(4, 5),
+    new_targets=1,
+    detections=2,
+    lat=-33.79,
+    lon=151.21,
+    battery_pct=88.0,
+    plan_ms=1.23456,
+    found=(FOUND,),
+    targets_detected=1,
+    tta=TTACounts(1, 0),
+)
+CKPT = Checkpoint(
+    mission="m",
+    finished=False,
+    end_reason=None,
+    session=1,
+    start_cell=(4, 4),
+    trajectory=((4, 4),),
+    counts=(0,),
+    detections=(),
+    map_versions=(0,),
+    tta=None,
+    flight_time_s=0.0,
+    distance_m=0.0,
+    min_battery_pct=None,
+    fusion={},
+    source_garbage=0,
+    wall_s=0.0,
+    loop_lag_max_ms=0.0,
+)
+EVERY = [
+    CKPT,
+    STEP,
+    MapApplied(3, np.eye(24)),
+    TrackPoint(12.3456, -33.79, 151.21, 20.004),
+    SafetyReaction(Reason.LINK_LOST, "no heartbeat", 3),
+]
 
 
 def run_dir(tmp_path) -> RunDir:
@@ -65,9 +96,19 @@ def test_event_records_write_steps_detections_and_reactions_only(tmp_path):
     recs = read_events(tmp_path / "events.jsonl")
     assert [r["event"] for r in recs] == ["step", "detection", "safety_reaction"]
     step, det, react = recs
-    assert {k: step[k] for k in ("step", "cell", "new_targets", "detections", "lat", "lon", "battery_pct", "plan_ms")} == {
-        "step": 3, "cell": [4, 5], "new_targets": 1, "detections": 2, "lat": -33.79, "lon": 151.21,
-        "battery_pct": 88.0, "plan_ms": 1.235}  # fmt: skip
+    assert {
+        k: step[k]
+        for k in ("step", "cell", "new_targets", "detections", "lat", "lon", "battery_pct", "plan_ms")
+    } == {
+        "step": 3,
+        "cell": [4, 5],
+        "new_targets": 1,
+        "detections": 2,
+        "lat": -33.79,
+        "lon": 151.21,
+        "battery_pct": 88.0,
+        "plan_ms": 1.235,
+    }
     assert (det["step"], det["confidence"], det["track_id"]) == (3, 0.9, "t1")
     assert (react["reason"], react["detail"], react["step"]) == ("link_lost", "no heartbeat", 3)
 

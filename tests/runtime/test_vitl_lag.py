@@ -40,20 +40,26 @@ def vitl_bundle(tmp_path_factory):
 
 def test_vitl_mission_loop_lag_while_mlp_scope_tta_runs(tmp_path, vitl_bundle):
     profile = tmp_path / "vitl-cpu.yaml"  # x86-cpu-2 with the fp32 trunk this bundle has
-    profile.write_text("name: vitl-cpu\nexecution_provider: CPUExecutionProvider\nprecision: fp32\n"
-                       "threads: 1\ntta: {period_steps: 8, deadline_s: 5.0, scope: mlp, precision: bf16}\n")  # fmt: skip
+    profile.write_text(
+        "name: vitl-cpu\nexecution_provider: CPUExecutionProvider\nprecision: fp32\n"
+        "threads: 1\ntta: {period_steps: 8, deadline_s: 5.0, scope: mlp, precision: bf16}\n"
+    )
     mission = tmp_path / "mission.yaml"
-    mission.write_text(f"name: vitl-lag\nscenario: {{synthavs: {{split: out, index: 3}}}}\n"
-                       f"model: {{bundle: {vitl_bundle}}}\nprofile: {profile}\nbudget: 40\n"
-                       f"tta: {{mode: reference, period_steps: 8}}\noutput_dir: {tmp_path / 'out'}\n")  # fmt: skip
+    mission.write_text(
+        f"name: vitl-lag\nscenario: {{synthavs: {{split: out, index: 3}}}}\n"
+        f"model: {{bundle: {vitl_bundle}}}\nprofile: {profile}\nbudget: 40\n"
+        f"tta: {{mode: reference, period_steps: 8}}\noutput_dir: {tmp_path / 'out'}\n"
+    )
     load_before = os.getloadavg()[0]
     assert main(["run", "--mission", str(mission), "--quiet", "--speedup", "20"]) == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     load_after = os.getloadavg()[0]
-    print(f"ViT-L mission: loop lag max {summary['loop_lag_max_ms']} ms, loop CPU max "
-          f"{summary.get('loop_cpu_max_ms')} ms, TTA latency mean {summary['tta_latency_mean_s']} s, "
-          f"{summary['tta_updates_applied']} of {summary['tta_submitted']} applied, load {load_before:.1f} "
-          f"-> {load_after:.1f}")  # fmt: skip
+    print(
+        f"ViT-L mission: loop lag max {summary['loop_lag_max_ms']} ms, loop CPU max "
+        f"{summary.get('loop_cpu_max_ms')} ms, TTA latency mean {summary['tta_latency_mean_s']} s, "
+        f"{summary['tta_updates_applied']} of {summary['tta_submitted']} applied, load {load_before:.1f} "
+        f"-> {load_after:.1f}"
+    )
     assert summary["tta"] is True and summary["tta_updates_applied"] >= 2  # TTA ran during the loop
     assert summary["loop_lag_samples"] > 50
     assert summary["loop_cpu_max_ms"] < LAG_BOUND_MS

@@ -11,9 +11,19 @@ MERGES = ["a n", "i m", "an im", "c o", "co r", "v u", "vu s</w>", "cor vus</w>"
 def tiny_bioclip_config(embed_dim: int = 512):
     from export.bioclip_model import OpenClipConfig
 
-    return OpenClipConfig(embed_dim=embed_dim, image_size=32, patch_size=8, vision_width=32, vision_layers=1,
-                          vision_head_width=16, context_length=16, vocab_size=512 + len(MERGES) + 2,
-                          text_width=24, text_heads=2, text_layers=1)  # fmt: skip
+    return OpenClipConfig(
+        embed_dim=embed_dim,
+        image_size=32,
+        patch_size=8,
+        vision_width=32,
+        vision_layers=1,
+        vision_head_width=16,
+        context_length=16,
+        vocab_size=512 + len(MERGES) + 2,
+        text_width=24,
+        text_heads=2,
+        text_layers=1,
+    )
 
 
 def write_vocab(path: Path) -> Path:
@@ -21,8 +31,9 @@ def write_vocab(path: Path) -> Path:
     return path
 
 
-def make_tiny_bioclip_checkpoint(folder: Path, embed_dim: int = 512, seed: int = 0,
-                                 name: str = "open_clip_model.safetensors") -> Path:  # fmt: skip
+def make_tiny_bioclip_checkpoint(
+    folder: Path, embed_dim: int = 512, seed: int = 0, name: str = "open_clip_model.safetensors"
+) -> Path:
     """open_clip_config.json + weights in the published BioCLIP layout."""
     import torch
 

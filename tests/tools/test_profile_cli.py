@@ -9,8 +9,15 @@ import pytest
 from onboard.cli import main
 from onboard.tools.profile_cli import _budget_checks
 
-TINY = {"image_size": 56, "patch_size": 14, "hidden_size": 32, "num_hidden_layers": 2,
-        "num_attention_heads": 2, "intermediate_size": 64, "projection_dim": 512}  # fmt: skip
+TINY = {
+    "image_size": 56,
+    "patch_size": 14,
+    "hidden_size": 32,
+    "num_hidden_layers": 2,
+    "num_attention_heads": 2,
+    "intermediate_size": 64,
+    "projection_dim": 512,
+}
 FAST = ["--repeats", "1", "--tiles", "1", "--threads", "1", "--steps", "30", "--positives", "2"]
 
 
@@ -58,8 +65,14 @@ def test_profile_arch_config_writes_every_figure_and_verdict(tiny_config, tmp_pa
     out = json.loads(out_path.read_text())
     _figures_are_sane(out)
     assert out["source"]["trunk"].startswith("torch fp32") and out["architecture"]["layers"] == 2
-    assert set(out["budgets"]) == {"first_map_s", "tta_update_s", "kmeans_s", "planner_step_s", "peak_rss_mb",
-                                   "min_speedup_vs_reference"}  # fmt: skip
+    assert set(out["budgets"]) == {
+        "first_map_s",
+        "tta_update_s",
+        "kmeans_s",
+        "planner_step_s",
+        "peak_rss_mb",
+        "min_speedup_vs_reference",
+    }
     assert out["budgets"]["tta_update_s"]["measured"] == out["tta_update_s"][out["profile_tta_scope"]]
     assert "speed-up vs reference" in capsys.readouterr().out
 
@@ -71,8 +84,9 @@ def test_profile_bundle_compares_trunk_precisions(tmp_path):
     model = init_weights(ClipVisionTransformer(ClipVisionConfig.from_dict(TINY), split_block=1), seed=1)
     export_bundle(model, tmp_path / "b", int8=True, fp16=False, parity_image_count=1)
     out_path = tmp_path / "p.json"
-    rc = main(["profile", "--bundle", str(tmp_path / "b"), "--profile", "x86-cpu-2", "--json", str(out_path),
-               *FAST])  # fmt: skip
+    rc = main(
+        ["profile", "--bundle", str(tmp_path / "b"), "--profile", "x86-cpu-2", "--json", str(out_path), *FAST]
+    )
     assert rc == 0
     out = json.loads(out_path.read_text())
     _figures_are_sane(out)
@@ -126,8 +140,20 @@ def test_profile_help_documents_the_measurements(capsys):
 
 def test_profile_arch_with_a_temporary_onnx_export(tiny_config, tmp_path):
     out_path = tmp_path / "p.json"
-    argv = ["profile", "--arch-config", str(tiny_config), "--arch-trunk", "onnx", "--scopes", "head",
-            "--profile", "x86-cpu-2", "--json", str(out_path), *FAST]  # fmt: skip
+    argv = [
+        "profile",
+        "--arch-config",
+        str(tiny_config),
+        "--arch-trunk",
+        "onnx",
+        "--scopes",
+        "head",
+        "--profile",
+        "x86-cpu-2",
+        "--json",
+        str(out_path),
+        *FAST,
+    ]
     assert main(argv) == 0
     out = json.loads(out_path.read_text())
     assert out["source"]["trunk"] == "onnxruntime CPUExecutionProvider int8 (temporary export)"

@@ -7,13 +7,23 @@ import json
 from onboard.cli import main
 from onboard.tools.profile_cli import _budget_checks, verdict
 
-BUDGETS = {"first_map_s": 30.0, "tta_update_s": 0.5, "min_speedup_vs_reference": 25, "kmeans_s": 1,
-           "peak_rss_mb": 6000}  # fmt: skip
+BUDGETS = {
+    "first_map_s": 30.0,
+    "tta_update_s": 0.5,
+    "min_speedup_vs_reference": 25,
+    "kmeans_s": 1,
+    "peak_rss_mb": 6000,
+}
 
 
 def test_verdict_names_every_budget_with_units_and_how_it_failed():
-    result = {"first_map_s": 1.234, "tta_update_s": {"head": 0.4123}, "speedup_vs_reference": 20.0,
-              "kmeans_s": None, "peak_rss_mb": 812.3}  # fmt: skip
+    result = {
+        "first_map_s": 1.234,
+        "tta_update_s": {"head": 0.4123},
+        "speedup_vs_reference": 20.0,
+        "kmeans_s": None,
+        "peak_rss_mb": 812.3,
+    }
     line = verdict("x86-cpu-2", _budget_checks(result, BUDGETS, "head"), "head")
     assert line == (
         "profile x86-cpu-2: 3 of 5 budgets met: first score map 1.23 s <= 30 s; TTA update (scope head) "
@@ -31,10 +41,40 @@ def test_verdict_names_every_budget_with_units_and_how_it_failed():
 
 def test_profile_command_ends_with_the_verdict_line(tmp_path, capsys):
     cfg = tmp_path / "tiny.json"
-    cfg.write_text(json.dumps({"image_size": 56, "patch_size": 14, "hidden_size": 32, "num_hidden_layers": 2,
-                               "num_attention_heads": 2, "intermediate_size": 64, "projection_dim": 512}))  # fmt: skip
-    argv = ["profile", "--arch-config", str(cfg), "--profile", "x86-cpu-2", "--scopes", "mlp", "--repeats", "1",
-            "--tiles", "1", "--threads", "1", "--steps", "30", "--positives", "2", "--json", str(tmp_path / "p.json")]  # fmt: skip
+    cfg.write_text(
+        json.dumps(
+            {
+                "image_size": 56,
+                "patch_size": 14,
+                "hidden_size": 32,
+                "num_hidden_layers": 2,
+                "num_attention_heads": 2,
+                "intermediate_size": 64,
+                "projection_dim": 512,
+            }
+        )
+    )
+    argv = [
+        "profile",
+        "--arch-config",
+        str(cfg),
+        "--profile",
+        "x86-cpu-2",
+        "--scopes",
+        "mlp",
+        "--repeats",
+        "1",
+        "--tiles",
+        "1",
+        "--threads",
+        "1",
+        "--steps",
+        "30",
+        "--positives",
+        "2",
+        "--json",
+        str(tmp_path / "p.json"),
+    ]
     assert main(argv) == 0
     out = capsys.readouterr().out.strip().splitlines()
     budgets = json.loads((tmp_path / "p.json").read_text())["budgets"]

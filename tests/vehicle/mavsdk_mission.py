@@ -64,8 +64,14 @@ def mission_dict(tmp_path: Path, **overrides) -> dict:
     return data
 
 
-def prepare(tmp_path: Path, sitl_factory, sitl_kwargs: dict | None = None, vehicle_kwargs: dict | None = None,
-            speedup: float = SPEEDUP, **overrides) -> Flight:  # fmt: skip
+def prepare(
+    tmp_path: Path,
+    sitl_factory,
+    sitl_kwargs: dict | None = None,
+    vehicle_kwargs: dict | None = None,
+    speedup: float = SPEEDUP,
+    **overrides,
+) -> Flight:
     """The mission's real parts with MavsdkVehicle and a started sitl-lite whose home is the start cell."""
     cfg = parse_mission(mission_dict(tmp_path, **overrides), "mission.yaml", tmp_path)
     port = free_udp_port()

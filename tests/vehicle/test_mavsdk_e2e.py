@@ -73,8 +73,10 @@ def test_mission_with_real_tta_through_mavsdk_against_sitl_lite(tmp_path, sitl_f
     assert search and max(search) == pytest.approx(r.cfg.flight.altitude_m, abs=1.5)
     home = sitl.state().home
     assert grid.distance_m(track[-1][1:3], home[:2]) < 5.0
-    legs = sum(grid.distance_m(grid.cell_to_latlon(a), grid.cell_to_latlon(b))
-               for a, b in zip(r.state.trajectory, r.state.trajectory[1:], strict=False))  # fmt: skip
+    legs = sum(
+        grid.distance_m(grid.cell_to_latlon(a), grid.cell_to_latlon(b))
+        for a, b in zip(r.state.trajectory, r.state.trajectory[1:], strict=False)
+    )
     assert summary["distance_m"] >= 0.9 * legs
 
     # return to launch, landing, disarm at home; the vehicle never faulted

@@ -105,8 +105,18 @@ def test_a_short_mission_on_sitl_lite_as_the_ground_station_sees_it(tmp_path, si
     dropper = threading.Thread(target=drop_battery_at_step_3)
     dropper.start()
     try:
-        rc = main(["run", "--mission", str(tmp_path / "m.yaml"), "--vehicle", f"udpin://127.0.0.1:{sitl.target_port}",
-                   "--speedup", "5", "--quiet"])  # fmt: skip
+        rc = main(
+            [
+                "run",
+                "--mission",
+                str(tmp_path / "m.yaml"),
+                "--vehicle",
+                f"udpin://127.0.0.1:{sitl.target_port}",
+                "--speedup",
+                "5",
+                "--quiet",
+            ]
+        )
     finally:
         stop.set()
         dropper.join()

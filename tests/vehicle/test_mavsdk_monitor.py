@@ -15,8 +15,9 @@ from tests.fakes.clock import FakeClock  # MAVLink's time base, advanced by the 
 def flying(settle_s: float = 0.0, grace_s: float = 3.5):
     faults = []
     streams = TelemetryStreams(RealClock(), on_change=lambda kind: None, wall=FakeClock())
-    mon = FaultMonitor(streams, link_timeout_s=3.0, mode_grace_s=grace_s, link_settle_s=settle_s,
-                       on_fault=faults.append)  # fmt: skip
+    mon = FaultMonitor(
+        streams, link_timeout_s=3.0, mode_grace_s=grace_s, link_settle_s=settle_s, on_fault=faults.append
+    )
     streams.on_change = mon.on_change
     t = streams.telem
     t.connected, t.armed, t.in_air, t.flight_mode = True, True, True, "HOLD"

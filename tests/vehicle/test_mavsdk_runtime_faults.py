@@ -24,8 +24,14 @@ pytestmark = [pytest.mark.mavlink, pytest.mark.timeout(90)]
 
 ARM = mav.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mav.MAV_CMD_DO_SET_MODE
-FLIGHT_COMMANDS = {ARM, SET_MODE, mav.MAV_CMD_DO_REPOSITION, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_TAKEOFF,
-                   mav.MAV_CMD_DO_CHANGE_SPEED}  # fmt: skip
+FLIGHT_COMMANDS = {
+    ARM,
+    SET_MODE,
+    mav.MAV_CMD_DO_REPOSITION,
+    mav.MAV_CMD_NAV_LAND,
+    mav.MAV_CMD_NAV_TAKEOFF,
+    mav.MAV_CMD_DO_CHANGE_SPEED,
+}
 
 
 def commands_after(sitl, wall_t: float) -> list[int]:

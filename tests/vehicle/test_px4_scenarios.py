@@ -85,8 +85,15 @@ def test_B_real_time_30s_leg_unwatched_then_a_frozen_loop_stops_the_vehicle(tmp_
        (HOLD alone would not stop a reposition: recorded, it flew on 10 s), the vehicle stops within
        1 s of the timeout and stays, and once the loop runs again the telemetry watch trips on the
        watchdog fault: hold, then RTL, PX4 lands at home."""
-    f = prepare(tmp_path, sitl_factory, LOW_RTL, speedup=1.0, budget=2, flight={**REAL_TIME, "speed_m_s": 3.0},
-                safety={"hold_before_rtl_s": 1.0})  # fmt: skip
+    f = prepare(
+        tmp_path,
+        sitl_factory,
+        LOW_RTL,
+        speedup=1.0,
+        budget=2,
+        flight={**REAL_TIME, "speed_m_s": 3.0},
+        safety={"hold_before_rtl_s": 1.0},
+    )
     seen: dict = {}
     sampler = threading.Thread(target=lambda: seen.setdefault("samples", _sample(f.sitl, 8.0)))
 

@@ -197,8 +197,13 @@ def test_cli_runs_and_stops_cleanly_on_ctrl_c():
     # A terminal's Ctrl-C: the child gets SIGINT's default disposition even when this test runs
     # under a non-interactive shell's background job (which starts with SIGINT ignored, and
     # Python then never installs its KeyboardInterrupt handler).
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         # Ctrl-C once it is up (banner and first status line), not after a fixed time.
         seen = _read_until(proc, "HOLD", 20.0)  # the banner, then the first status line
@@ -233,8 +238,13 @@ def test_cli_json_status_with_home_at_the_demo_start():
         "demo",
         "--json",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         seen = _read_until(proc, '"status"', 30.0)
         proc.send_signal(signal.SIGINT)

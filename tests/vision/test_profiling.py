@@ -81,8 +81,9 @@ def test_reference_update_equals_the_full_scope_engine_and_resets_each_time(tiny
     engine_model = init_weights(ClipVisionTransformer(TINY_CONFIG, split_block=1), seed=5)
     enc = TorchTrunkEncoder(model)
     enc.encode(rgb)
-    engine = TTAEngine(enc, query, scope="full", lr_scale=1000.0, full_model=engine_model,
-                       pixels=pixels, regions=regions)  # fmt: skip
+    engine = TTAEngine(
+        enc, query, scope="full", lr_scale=1000.0, full_model=engine_model, pixels=pixels, regions=regions
+    )
     ref_model = init_weights(ClipVisionTransformer(TINY_CONFIG, split_block=1), seed=5)
     ref = ReferenceUpdate(ref_model, pixels, query, regions, lr_scale=1000.0)
     base = [p.detach().clone() for p in ref_model.parameters()]

@@ -77,10 +77,16 @@ TEXTS = [
     "Animalia Chordata Aves Passeriformes Corvidae Corvus corax",
     "Plantae Tracheophyta Magnoliopsida Fabales Fabaceae Acacia koa",
     "Animalia Arthropoda Insecta Lepidoptera Nymphalidae Danaus plexippus",
-    "a photo of a  RED car!!", "It’s “quoted” &amp; escaped &lt;b&gt;", "snake_case__name -- 12345",
-    "Ünïcödé café naïve", "ﬁne ｆｕｌｌｗｉｄｔｈ", "don't you'll we've", "word " * 100,
-    "<start_of_text>hi<end_of_text>", "émoji 🐍🦅 tab\tnewline\n end",
-]  # fmt: skip
+    "a photo of a  RED car!!",
+    "It’s “quoted” &amp; escaped &lt;b&gt;",
+    "snake_case__name -- 12345",
+    "Ünïcödé café naïve",
+    "ﬁne ｆｕｌｌｗｉｄｔｈ",
+    "don't you'll we've",
+    "word " * 100,
+    "<start_of_text>hi<end_of_text>",
+    "émoji 🐍🦅 tab\tnewline\n end",
+]
 
 
 def test_matches_open_clip_simple_tokenizer():

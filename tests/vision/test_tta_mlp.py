@@ -35,9 +35,15 @@ def test_adapts_only_ln2_mlp_and_projection(encoder):
     eng = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=3000, regions=REGIONS)
     names = set(_named(eng))
     last = "vision_model.encoder.layers.1."
-    assert names == {f"{last}layer_norm2.weight", f"{last}layer_norm2.bias", f"{last}mlp.fc1.weight",
-                     f"{last}mlp.fc1.bias", f"{last}mlp.fc2.weight", f"{last}mlp.fc2.bias",
-                     "visual_projection.weight"}  # fmt: skip
+    assert names == {
+        f"{last}layer_norm2.weight",
+        f"{last}layer_norm2.bias",
+        f"{last}mlp.fc1.weight",
+        f"{last}mlp.fc1.bias",
+        f"{last}mlp.fc2.weight",
+        f"{last}mlp.fc2.bias",
+        "visual_projection.weight",
+    }
 
 
 def test_base_map_is_the_encoders(encoder):

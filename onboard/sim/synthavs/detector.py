@@ -44,8 +44,10 @@ class DetectorModel:
         if not (0.0 < self.recall <= 1.0):
             raise ValueError(f"detector recall must be in (0, 1], got {self.recall}")
         if not (0.0 <= self.fp_per_step <= MAX_FP_PER_STEP):
-            raise ValueError(f"detector false positives per step must be in [0, {MAX_FP_PER_STEP:g}], "
-                             f"got {self.fp_per_step}")  # fmt: skip
+            raise ValueError(
+                f"detector false positives per step must be in [0, {MAX_FP_PER_STEP:g}], "
+                f"got {self.fp_per_step}"
+            )
 
     @property
     def perfect(self) -> bool:
