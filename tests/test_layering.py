@@ -70,11 +70,20 @@ def import_edges(name: str, path: Path, modules: dict[str, Path]) -> set[str]:
     """The modules `name` imports (every statement, lazy ones too; relative imports resolved).
     `from pkg import x` counts as importing pkg.x where that is a module. Packages (their
     __init__) are left out: importing a.b.c runs a/__init__ and a/b/__init__, which is not the cycle
-    this looks for."""
+    this looks for. Imports under `if TYPE_CHECKING:` never run and are left out too."""
     is_pkg = path.name == "__init__.py"
     tree = ast.parse(path.read_text(), filename=str(path))
+    typing_only = {
+        id(inner)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+        for stmt in node.body
+        for inner in ast.walk(stmt)
+    }
     targets: set[str] = set()
     for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             targets |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom):

@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from onboard.bench.suites import SUITES, BenchOptions, episodes, run_one, validate
+from onboard.bench.suites import DEFAULT_SCOPE, SUITES, BenchOptions, episodes, run_one, validate
 from onboard.core.metrics import BENCH_FIGURES, EpisodeMetrics, aggregate
 from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
 from onboard.errors import UserError
@@ -45,11 +45,6 @@ examples:
   searchtta bench --suite avs-gt --planner is --budget 256 --json out/is256.json
   searchtta bench --suite synth --planner is --episodes 200 --backend ray [--address HOST:6379]
 """
-
-
-# What each TTA mode adapts unless --tta-scope says: the reference procedure adapts the whole
-# encoder; the onboard mode the profiles' fast scope (LN2 + MLP + projection); habitat: no weights.
-DEFAULT_SCOPE = {"reference": "full", "onboard": "mlp", "habitat": "head"}
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

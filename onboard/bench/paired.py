@@ -121,7 +121,7 @@ def baseline_options(opts: BenchOptions, baseline: str) -> BenchOptions:
         base.tta = True
         base.extra["tta_mode"] = baseline
         if opts.extra.get("tta_mode") != baseline:  # the baseline mode's own default scope
-            from onboard.bench.cli import DEFAULT_SCOPE
+            from onboard.bench.suites import DEFAULT_SCOPE
 
             base.tta_scope = DEFAULT_SCOPE[baseline]
     return base

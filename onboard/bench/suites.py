@@ -26,6 +26,11 @@ if TYPE_CHECKING:
     from onboard.bench.synth_suite import SynthJob
 
 
+# What each TTA mode adapts unless --tta-scope says: the reference procedure adapts the whole
+# encoder; the onboard mode the profiles' fast scope (LN2 + MLP + projection); habitat: no weights.
+DEFAULT_SCOPE = {"reference": "full", "onboard": "mlp", "habitat": "head"}
+
+
 @dataclass
 class BenchOptions:
     suite: str
