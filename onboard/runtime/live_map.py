@@ -16,6 +16,9 @@ The server runs in a thread with its own event loop: the sink only hands the rec
 (call_soon_threadsafe), so neither a slow browser nor PNG encoding ever holds up the mission
 loop. The current map is read from the run directory's maps/map_NNNN.npy (written by the
 runner when a TTA map is applied), so the page needs nothing from the runner but its records.
+
+Why ~410 lines: the page (HTML, canvas drawing and websocket client, as one string) is served
+from this module so a flashed install needs no static files; the server part is small.
 """
 
 from __future__ import annotations

@@ -14,6 +14,10 @@ Timing: flight and safety waits are in mission-clock seconds (simulated and poss
 with SimVehicle or a sped-up sitl-lite); planner-stall and TTA deadlines are real seconds, because
 they bound compute. Every wait the loop plans is promised to the liveness feeder first, which
 feeds the vehicle's stall watchdog only while the loop keeps its promises (liveness.py).
+
+Why ~480 lines: besides the loop (a short script) the runner owns what must see its state
+between steps - the checkpoint restore and planner replay of a resumed mission, the TTA map
+hand-over at step boundaries and the frozen result; records, sinks and vehicle moves are apart.
 """
 
 from __future__ import annotations

@@ -9,6 +9,10 @@ step + map regeneration) for every scope side by side (head, last-k, mlp, full) 
 the reference procedure (whole-encoder forward + backward + Adam + forward) timed in the same run,
 k-means regions, every planner's decision time and the peak memory of the runtime path (in a
 fresh process when there is a bundle). Every figure is checked against the profile's `budgets`.
+
+Why ~630 lines: `run_profile` measures every figure of one report in one run (same process,
+same load), which is what makes its ratios meaningful; the verdict and the table read the same
+keys. The fresh-process memory probe is in onboard/tools/runtime_probe.py.
 """
 
 from __future__ import annotations
@@ -21,7 +25,6 @@ import platform
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,6 +32,7 @@ import numpy as np
 import torch
 
 from onboard.errors import UserError
+from onboard.tools.runtime_probe import OrtOptions, profile_tiles, run_probe
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -88,13 +92,6 @@ def _architecture(args: argparse.Namespace) -> ClipVisionTransformer:
         cfg = ClipVisionConfig.vit_l14_336()
     split = cfg.num_hidden_layers - 1 if args.split_block is None else args.split_block
     return init_weights(ClipVisionTransformer(cfg, split_block=split), seed=0)
-
-
-def _tiles(count: int) -> tuple[list[np.ndarray], np.ndarray]:
-    from onboard.sim.synthavs.episode import generate_episode
-
-    episodes = [generate_episode("out", i, seed=0) for i in range(max(1, count))]
-    return [e.tile for e in episodes], episodes[0].query
 
 
 def _budget_checks(
@@ -286,104 +283,6 @@ def _first_maps(
     return {p: {"median_s": float(np.median(r)), "runs_s": r} for p, r in runs.items()}
 
 
-PROBE = """
-import json, sys
-from onboard.tools.profile_cli import runtime_probe
-print("PROBE " + json.dumps(runtime_probe(**json.loads(sys.argv[1]))))
-"""
-
-
-def runtime_probe(
-    bundle: str,
-    precision: str,
-    provider: str,
-    threads: int,
-    scope: str,
-    tta_precision: str,
-    steps: int,
-    positives: int,
-    trunk_threads: int | None = None,
-    spin: bool | None = None,
-) -> dict[str, Any]:
-    """The runtime path alone, in a fresh process (what a mission holds): bundle, encoder at the
-    profile's precision, first map, k-means regions, the TTA engine of the profile's scope and two
-    updates, planner steps; its peak RSS and first-map time."""
-    from onboard.core.episode import EpisodeState
-    from onboard.core.regions import select_regions
-    from onboard.planners.info_surfing import InformationSurfingPlanner
-    from onboard.vision.bundle import load_bundle
-    from onboard.vision.profiling import peak_rss_mb, random_walk_samples
-    from onboard.vision.tta import TTAEngine
-
-    torch.set_num_threads(threads)
-    b = load_bundle(bundle)
-    encoder = OrtOptions(threads, trunk_threads or threads, spin).encoder(b, precision, (provider,))
-    tiles, query = _tiles(1)
-    cfg = b.manifest.vision_config
-    if query.shape != (cfg.projection_dim,):
-        query = np.random.default_rng(0).normal(size=cfg.projection_dim).astype(np.float32)
-    t0 = time.perf_counter()
-    encoder.encode(tiles[0])
-    base = encoder.score_map(query)
-    first = time.perf_counter() - t0
-    after_map = peak_rss_mb()
-    regions = select_regions(encoder.patch_embeddings(), seed=0)
-    engine = TTAEngine(encoder, query, scope=scope, regions=regions, precision=tta_precision)
-    samples = random_walk_samples(cfg.grid, steps, positives, seed=0)
-    for _ in range(2):
-        engine.update(samples, steps)
-    state = EpisodeState(targets=np.zeros((0, 2)), start=(cfg.grid // 2,) * 2, budget=10**6, n=cfg.grid)
-    planner = InformationSurfingPlanner()
-    planner.reset(state, base.planner, seed=0)
-    for _ in range(10):
-        state.step(planner.next_cell(state))
-    return {
-        "precision": precision,
-        "scope": scope,
-        "tta_precision": tta_precision,
-        "threads": threads,
-        "first_map_cold_s": first,
-        "peak_rss_mb_after_first_map": after_map,
-        "peak_rss_mb": peak_rss_mb(),
-    }
-
-
-@dataclass(frozen=True)
-class OrtOptions:
-    """onnxruntime session options of a run: head/TTA threads, trunk threads, spin-waiting."""
-
-    threads: int
-    trunk_threads: int
-    spin: bool | None
-
-    def encoder(self, bundle: ModelBundle, precision: str, providers: Sequence[str]) -> SatelliteEncoder:
-        from onboard.vision.encoder import SatelliteEncoder
-
-        return SatelliteEncoder(
-            bundle,
-            precision,
-            providers,
-            intra_op_threads=self.threads,
-            trunk_threads=self.trunk_threads,
-            allow_spinning=self.spin,
-        )
-
-
-def _run_probe(**kwargs: object) -> dict[str, Any]:
-    import subprocess
-    import sys
-
-    proc = subprocess.run(
-        [sys.executable, "-c", PROBE, json.dumps(kwargs)], capture_output=True, text=True, check=False
-    )
-    line = next((x for x in proc.stdout.splitlines() if x.startswith("PROBE ")), None)
-    if proc.returncode or line is None:
-        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        raise UserError(f"runtime-path probe failed (exit {proc.returncode}): {tail}")
-    probe: dict[str, Any] = json.loads(line[len("PROBE ") :])  # runtime_probe's dict, as JSON
-    return probe
-
-
 def _slow(fn: Callable[[], object], slow_s: float, repeats: int) -> Timing:
     """Time fn once; if it was faster than slow_s, add repeats-1 more runs (median)."""
     from onboard.vision.profiling import Timing, time_median
@@ -424,7 +323,7 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     ort = OrtOptions(threads, trunk_threads, profile.spin_wait)
     torch.set_num_threads(threads)
     load_before = os.getloadavg()
-    tiles, query = _tiles(args.tiles)
+    tiles, query = profile_tiles(args.tiles)
     result: dict[str, Any] = {
         "profile": profile.name,
         "profile_tta_scope": profile.tta.scope,
@@ -548,7 +447,7 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     result["peak_rss_mb_source"] = "this process, before the whole-encoder procedures"
     if args.bundle or tmp is not None:  # a mission's memory: the runtime path alone, in a fresh process
         say("runtime path in a fresh process (peak RSS)")
-        probe = _run_probe(
+        probe = run_probe(
             bundle=str(bundle.root),
             precision=precision,
             provider=providers[0],

@@ -22,6 +22,9 @@ Building a bundle from a trained model (see export/satellite.py):
 
     from export.satellite import export_bundle
     export_bundle(model, "bundles/my_model", split_block=model.config.num_hidden_layers - 1)
+
+Why ~420 lines: the transformer, its Hugging Face key layout and the trunk/head split are one
+contract with the checkpoint format (and with the TTA scopes that reuse the block internals).
 """
 
 from __future__ import annotations
