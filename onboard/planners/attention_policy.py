@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from onboard.core.grid import GRID_N
 from onboard.planners.rl import K_SLOTS, SLOT_MOVES, slot_table
 
 INPUT_DIM = 4
@@ -167,7 +168,7 @@ class SingleHeadAttention(nn.Module):
 class PolicyNet(nn.Module):
     """forward(nodes (B, N, 4), current (B,), slot_nodes (B, 8), slot_mask (B, 8) bool) -> logp (B, 8)."""
 
-    def __init__(self, n: int = 24, encoder_layers: int = ENCODER_LAYERS) -> None:
+    def __init__(self, n: int = GRID_N, encoder_layers: int = ENCODER_LAYERS) -> None:
         super().__init__()
         self.initial_embedding = nn.Linear(INPUT_DIM, EMBED)
         self.current_embedding = nn.Linear(2 * EMBED, EMBED)
@@ -207,7 +208,7 @@ class PolicyNet(nn.Module):
         return torch.log_softmax(u, dim=-1)
 
 
-def load_reference_checkpoint(path: Path | str, n: int = 24) -> PolicyNet:
+def load_reference_checkpoint(path: Path | str, n: int = GRID_N) -> PolicyNet:
     """A PolicyNet from a reference-format checkpoint ({'policy_model': state_dict, ...}), strict."""
     ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
     if not isinstance(ckpt, dict) or "policy_model" not in ckpt:
@@ -224,7 +225,7 @@ def save_safetensors(net: PolicyNet, path: Path | str, metadata: dict[str, str] 
     save_file(state, str(path), metadata=metadata or {})
 
 
-def load_safetensors(path: Path | str, n: int = 24) -> PolicyNet:
+def load_safetensors(path: Path | str, n: int = GRID_N) -> PolicyNet:
     from safetensors.torch import load_file
 
     net = PolicyNet(n)

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from onboard.core.episode import MOVES_4
+from onboard.core.grid import GRID_N
 from onboard.core.regions import Regions
 from onboard.core.scoremap import LOGIT_SCALE, ScoreMap, to_grid
 from onboard.core.sppp import learning_rate, negative_weights, sample_indices, sppp_loss
@@ -80,7 +81,9 @@ def peak_rss_mb() -> float:
     return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
 
 
-def random_walk_samples(grid: int = 24, steps: int = 150, positives: int = 4, seed: int = 0) -> list[Sample]:
+def random_walk_samples(
+    grid: int = GRID_N, steps: int = 150, positives: int = 4, seed: int = 0
+) -> list[Sample]:
     """A TTA sample set like a real search's: the start cell plus `steps` 4-connected moves (no
     immediate reversals, revisits allowed), `positives` of them finding one target each."""
     if steps < 1 or not 0 <= positives <= steps:
