@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
+from onboard.bench.suites import DEFAULT_SCOPE
 from onboard.core.metrics import EpisodeMetrics
 
 if TYPE_CHECKING:
@@ -121,8 +122,6 @@ def baseline_options(opts: BenchOptions, baseline: str) -> BenchOptions:
         base.tta = True
         base.extra["tta_mode"] = baseline
         if opts.extra.get("tta_mode") != baseline:  # the baseline mode's own default scope
-            from onboard.bench.suites import DEFAULT_SCOPE
-
             base.tta_scope = DEFAULT_SCOPE[baseline]
     return base
 

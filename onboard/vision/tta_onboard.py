@@ -111,11 +111,11 @@ class HabitatTTA:
         self.z0 = float(encoder.logit_scale) * (x @ (q / np.linalg.norm(q)))
         k = min(int(regions), len(x))
         labels, _ = kmeans(x, k, seed=seed)
-        self.labels = labels
         self.basis = np.eye(k)[labels]  # (patches, k) one-hot cluster membership
         self.precision, self.min_gain = float(precision), float(min_gain)
         self.fp_per_step, self.floor = float(fp_per_step), float(floor)
         self.beta = np.zeros(k)  # the current map's offsets (0: the query's map)
+        self.p0 = self.scores(self.beta)  # the query's own patch scores
         self.history: list[UpdateRecord] = []
         self.last_scores: ScoreMap | None = None
 
@@ -123,17 +123,13 @@ class HabitatTTA:
         return np.asarray(0.5 * (1.0 + np.tanh(0.5 * (self.z0 + self.basis @ beta))), dtype=np.float64)
 
     def _phi(self, idx: np.ndarray, counts: np.ndarray) -> float:
-        return false_positive_floor(
-            self.scores(np.zeros_like(self.beta)), idx, counts, self.fp_per_step, self.floor
-        )
+        return false_positive_floor(self.p0, idx, counts, self.fp_per_step, self.floor)
 
     def update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         """A new planner map if the fit explains the samples better by min_gain nats, else None."""
         idx, counts = sample_indices(samples, self.grid)
         if idx.size == 0:
             raise ValueError("TTA update needs at least one sample")
-        if not np.all(np.isfinite(counts)) or np.any(counts < 0):
-            raise ValueError("TTA sample counts must be finite and >= 0")
         if not counts.sum() > 0:
             self._reject(step, "no_detections")
             return None
