@@ -11,22 +11,39 @@ process CPU ~ lag with little loop CPU means another of our threads held the GIL
 the lag means the OS ran other processes (a shared or overloaded machine). `loop_cpu_max_ms`
 is the most CPU the loop thread used within one interval over the whole run: the longest
 stretch our own loop code blocked, whatever the machine's load.
+
+Two more figures answer "did the TTA update hold the loop off?" (issue 16):
+- `loop_lag_tta_max_ms`: the worst lag over the intervals in which a TTA update was running in
+  the worker (`busy()` true at either end of the interval);
+- `loop_lag_off_cpu_stalls`: intervals more than OFF_CPU_STALL_S late in which the whole process
+  used under OFF_CPU_FRACTION of the lateness in CPU: no thread of ours computed (nor held the
+  GIL computing). Either a blocking call waited (I/O, a lock) or the kernel - on a virtual
+  machine, the hypervisor - did not run the process. On this project's 2-vCPU development VM,
+  stalls of 20-65 ms happen under CPU load with no TTA running, and in a bare asyncio probe
+  that does nothing else (`python -m onboard.tools.loop_lag_bench`, docs/profiles.md).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from onboard.clock import RealClock
 from onboard.periods import LAG_INTERVAL_S as INTERVAL_S
 
 WORST_KEPT = 5
+OFF_CPU_STALL_S = 0.020  # a stall worth classifying
+OFF_CPU_FRACTION = 0.2  # process CPU below this share of the lateness: the process was not running
 
 
 class LoopLagMonitor:
-    def __init__(self, interval_s: float = INTERVAL_S) -> None:
+    def __init__(self, interval_s: float = INTERVAL_S, busy: Callable[[], bool] | None = None) -> None:
         self.interval_s = interval_s
+        self.busy = busy  # is a TTA update running now? (TTAScheduler.busy)
+        self.max_lag_tta_s = 0.0
+        self.samples_tta = 0
+        self.off_cpu_stalls = 0
         self.max_lag_s = 0.0
         self.samples = 0
         self.over_50ms = 0
@@ -37,17 +54,23 @@ class LoopLagMonitor:
 
     async def run(self) -> None:
         while True:
+            busy_start = self.busy is not None and self.busy()
             t0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
             await self._clock.sleep(self.interval_s)
             lag = max(0.0, time.perf_counter() - t0 - self.interval_s)
             loop_cpu = time.thread_time() - c0
+            process_cpu = time.process_time() - p0
+            if busy_start or (self.busy is not None and self.busy()):
+                self.samples_tta += 1
+                self.max_lag_tta_s = max(self.max_lag_tta_s, lag)
+            self.off_cpu_stalls += lag > OFF_CPU_STALL_S and process_cpu < OFF_CPU_FRACTION * lag
             self.max_loop_cpu_s = max(self.max_loop_cpu_s, loop_cpu)
             self.samples += 1
             self._sum += lag
             self.max_lag_s = max(self.max_lag_s, lag)
             self.over_50ms += lag > 0.05
             if len(self.worst) < WORST_KEPT or lag > self.worst[-1][0]:
-                sample = (lag, time.time(), loop_cpu, time.process_time() - p0)
+                sample = (lag, time.time(), loop_cpu, process_cpu)
                 self.worst = sorted([*self.worst, sample], reverse=True)[:WORST_KEPT]
 
     @property
@@ -61,6 +84,9 @@ class LoopLagMonitor:
             "loop_lag_samples": self.samples,
             "loop_lag_over_50ms": self.over_50ms,
             "loop_cpu_max_ms": round(1000.0 * self.max_loop_cpu_s, 3),
+            "loop_lag_tta_max_ms": round(1000.0 * self.max_lag_tta_s, 3),
+            "loop_lag_tta_samples": self.samples_tta,
+            "loop_lag_off_cpu_stalls": self.off_cpu_stalls,
             "loop_lag_worst": [
                 {
                     "ms": round(1000 * lag, 3),

@@ -174,6 +174,8 @@ class MissionRunner:
             )
             if checkpoint is not None and checkpoint.get("tta"):
                 self.scheduler.stats.restore(checkpoint["tta"])
+            scheduler = self.scheduler
+            self.lag.busy = lambda: scheduler.busy  # the loop's lag while an update runs (issue 16)
 
     def subscribe(self, sink: Sink) -> None:
         """Also hand every record to `sink` (e.g. onboard.runtime.sinks.Progress)."""

@@ -55,13 +55,15 @@ def test_vitl_mission_loop_lag_while_mlp_scope_tta_runs(tmp_path, vitl_bundle):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     load_after = os.getloadavg()[0]
     print(
-        f"ViT-L mission: loop lag max {summary['loop_lag_max_ms']} ms, loop CPU max "
+        f"ViT-L mission: loop lag max {summary['loop_lag_max_ms']} ms (while TTA ran: "
+        f"{summary['loop_lag_tta_max_ms']} ms, off-CPU stalls {summary['loop_lag_off_cpu_stalls']}), loop CPU max "
         f"{summary.get('loop_cpu_max_ms')} ms, TTA latency mean {summary['tta_latency_mean_s']} s, "
         f"{summary['tta_updates_applied']} of {summary['tta_submitted']} applied, load {load_before:.1f} "
         f"-> {load_after:.1f}"
     )
     assert summary["tta"] is True and summary["tta_updates_applied"] >= 2  # TTA ran during the loop
     assert summary["loop_lag_samples"] > 50
+    assert summary["loop_lag_tta_samples"] >= 10  # the monitor saw the updates' windows
     assert summary["loop_cpu_max_ms"] < LAG_BOUND_MS  # what the loop itself blocks per interval
     # The wall-clock lag also counts the worker's GIL turns and other processes' time slices: it is
     # a benchmark figure (the summary's loop_lag_max_ms, reported in docs/profiles.md and the issue

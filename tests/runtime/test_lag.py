@@ -1,0 +1,65 @@
+"""LoopLagMonitor: the lag while a TTA update runs and the off-CPU stall count (issue 16).
+
+Only lower bounds on real time are asserted (a 60 ms block cannot end early); nothing here
+depends on how fast or loaded the machine is.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+from onboard.runtime.lag import LoopLagMonitor
+
+BLOCK_S = 0.060
+
+
+def _burn_cpu(seconds: float) -> None:
+    c0 = time.thread_time()
+    while time.thread_time() - c0 < seconds:
+        pass
+
+
+def test_lag_is_attributed_to_the_tta_window_and_off_cpu_stalls_are_told_apart():
+    busy = {"now": False}
+    monitor = LoopLagMonitor(busy=lambda: busy["now"])
+
+    async def scenario() -> tuple[dict, dict]:
+        task = asyncio.create_task(monitor.run())
+        await asyncio.sleep(0.05)
+        busy["now"] = True  # an update is running: the loop blocks without using CPU
+        await asyncio.sleep(0.01)
+        time.sleep(BLOCK_S)
+        await asyncio.sleep(0.02)
+        busy["now"] = False
+        await asyncio.sleep(0.02)
+        during = monitor.report()
+        _burn_cpu(BLOCK_S)  # no update running: the loop blocks computing
+        await asyncio.sleep(0.02)
+        task.cancel()
+        return during, monitor.report()
+
+    during, after = asyncio.run(scenario())
+    assert during["loop_lag_tta_max_ms"] >= 1000 * BLOCK_S - 10
+    assert during["loop_lag_tta_samples"] >= 2
+    assert during["loop_lag_off_cpu_stalls"] >= 1  # the process slept through the stall
+    # The CPU-bound block outside the window raises the overall max and the loop CPU, but neither
+    # the TTA-window figure nor the off-CPU count (the process computed through it).
+    assert after["loop_lag_tta_max_ms"] == during["loop_lag_tta_max_ms"]
+    assert after["loop_cpu_max_ms"] >= 1000 * BLOCK_S - 1
+    assert after["loop_lag_off_cpu_stalls"] == during["loop_lag_off_cpu_stalls"]
+    assert after["loop_lag_max_ms"] >= 1000 * BLOCK_S - 10
+
+
+def test_without_a_busy_probe_no_interval_counts_as_a_tta_window():
+    monitor = LoopLagMonitor()
+
+    async def scenario() -> dict:
+        task = asyncio.create_task(monitor.run())
+        await asyncio.sleep(0.03)
+        task.cancel()
+        return monitor.report()
+
+    report = asyncio.run(scenario())
+    assert report["loop_lag_samples"] > 0
+    assert report["loop_lag_tta_samples"] == 0 and report["loop_lag_tta_max_ms"] == 0.0
