@@ -11,6 +11,10 @@ visits with the expert's move. Training: cross-entropy of the policy's slot log-
 against the expert's slot, Adam, warm-up then cosine learning rate, minibatches drawn by a
 generator seeded with (seed, step) - a resumed run draws the same batches.
 
+Collection: `--backend local` (default) flies the episodes in this process; `--backend ray` runs
+them as Ray tasks, in chunks (a local Ray instance on 127.0.0.1 for each round, or the cluster at
+`--address`); the collected arrays are identical either way. The gradient steps run here.
+
 Checkpoints (`OUT/checkpoint/`, safetensors + JSON, never pickles): the weights, the Adam state,
 the step and the log; `--resume` continues from them (collected data is kept in OUT/data_*.npz).
 At the end: OUT/policy.safetensors, OUT/policy.onnx (+ parity.json), OUT/training_log.json and
@@ -95,12 +99,11 @@ def episode_inputs(encoder: Any, split: str, index: int, world_seed: int) -> tup
     )
 
 
-def _greedy_slots(net: PolicyNet, obs: list[dict[str, np.ndarray]]) -> np.ndarray:
+def _greedy_slot(net: PolicyNet, obs: dict[str, np.ndarray]) -> int:
     import torch
 
-    batch = {k: torch.from_numpy(np.concatenate([o[k] for o in obs])) for k in INPUT_NAMES}
     with torch.no_grad():
-        return net(*(batch[k] for k in INPUT_NAMES)).argmax(-1).numpy()
+        return int(net(*(torch.from_numpy(obs[k]) for k in INPUT_NAMES)).argmax(-1).item())
 
 
 def rollouts(
@@ -111,11 +114,18 @@ def rollouts(
     learner: PolicyNet | None = None,
     beta: float = 1.0,
     seed: int = 0,
+    picks: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll episodes out in lockstep; returns trajectories (E, budget + 1, 2) and the expert's slot
     at every state (E, budget). With a learner, each move is the expert's with probability beta,
-    else the learner's (its forward pass batched over the episodes)."""
-    rng = np.random.default_rng(seed)
+    else the learner's: `picks` (budget, E), True where the learner moves, default drawn as
+    ``default_rng(seed).random((budget, E)) >= beta`` (one row of draws per step).
+
+    The learner's forward pass runs one episode at a time (a batched pass differs in the last
+    bits with the batch size): an episode's rollout depends on its own inputs and picks only, so
+    any chunking of the episodes (train-policy's Ray tasks) gives the same arrays."""
+    if learner is not None and picks is None:
+        picks = np.random.default_rng(seed).random((budget, len(maps))) >= beta
     states, experts = [], []
     for m, tg, st in zip(maps, targets, starts, strict=True):
         s = EpisodeState(targets=tg, start=st, budget=budget, connectivity=8)
@@ -128,18 +138,149 @@ def rollouts(
         expert = np.array([p.best_first_move(s) for p, s in zip(experts, states, strict=True)])
         labels[:, t] = expert
         moves = expert.copy()
-        if learner is not None:
-            obs = [
-                observation(m, s.visit_counts() > 0, s.position) for m, s in zip(maps, states, strict=True)
-            ]
-            ours = _greedy_slots(learner, obs)
-            pick = rng.random(len(maps)) >= beta
-            moves[pick] = ours[pick]
+        if learner is not None and picks is not None:
+            for e in np.flatnonzero(picks[t]):
+                s = states[e]
+                moves[e] = _greedy_slot(learner, observation(maps[e], s.visit_counts() > 0, s.position))
         for s, k in zip(states, moves, strict=True):
             dr, dc = MOVES_8[int(k)]  # slot order = MOVES_8 order (UL, U, UR, L, R, DL, D, DR)
             s.step((s.position[0] + dr, s.position[1] + dc))
     trajs = np.array([s.trajectory for s in states], dtype=np.int8)
     return trajs, labels
+
+
+# ------------------------------------------------------------------- collection (local or Ray)
+@dataclass(frozen=True)
+class CollectJob:
+    """What every chunk of one round's collection shares (put into Ray once per round)."""
+
+    split: str
+    world_seed: int
+    budget: int
+    threads: int  # torch threads of the learner's forward pass (the same on both backends)
+    weights: dict[str, np.ndarray] | None  # the learner's state dict; None: the expert alone
+
+
+Chunk = tuple[list[int], "np.ndarray | None"]  # episode indices, their picks (budget, len) or None
+ChunkData = tuple[np.ndarray, np.ndarray, np.ndarray]  # maps, trajectories, labels of a chunk
+_PROCESS_ENCODER: list[Any] = []  # one encoder per process (a Ray worker keeps it across chunks)
+
+
+def collect_chunk(job: CollectJob, chunk: Chunk) -> ChunkData:
+    """One chunk of a round: its episodes' inputs (SynthAVS + the compact encoder) and rollouts.
+    The body of a Ray task on `--backend ray`, called in-process on `--backend local`."""
+    import torch
+
+    torch.set_num_threads(job.threads)
+    if not _PROCESS_ENCODER:
+        _PROCESS_ENCODER.append(_encoder())
+    indices, picks = chunk
+    inputs = [episode_inputs(_PROCESS_ENCODER[0], job.split, i, job.world_seed) for i in indices]
+    learner = None
+    if job.weights is not None:
+        from onboard.planners.attention_policy import PolicyNet
+
+        with torch.random.fork_rng(devices=[]):  # the caller's torch generator stays untouched
+            learner = PolicyNet()
+        learner.load_state_dict({k: torch.from_numpy(v) for k, v in job.weights.items()}, strict=True)
+        learner.eval()
+    maps = [m for m, _, _ in inputs]
+    trajs, labels = rollouts(
+        maps, [t for _, t, _ in inputs], [s for _, _, s in inputs], job.budget, learner=learner, picks=picks
+    )
+    return np.stack(maps), trajs, labels
+
+
+def round_episodes(cfg: TrainConfig, rnd: int) -> tuple[int, int]:
+    """(first episode index, episode count) of round `rnd`."""
+    if rnd == 0:
+        return 0, cfg.episodes + cfg.val_episodes
+    return cfg.episodes + cfg.val_episodes + (rnd - 1) * cfg.dagger_episodes, cfg.dagger_episodes
+
+
+def _columns(first: str) -> tuple[Any, ...]:
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return (
+        TextColumn(first),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} {task.fields[info]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+
+
+def collect_round(
+    cfg: TrainConfig,
+    rnd: int,
+    net: PolicyNet | None,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    progress: Any = None,
+) -> dict[str, np.ndarray]:
+    """Round `rnd`'s data {maps, trajs, labels, first}: its episodes in chunks, in this process
+    (local) or as Ray tasks (ray: a local instance on 127.0.0.1, or the cluster at `address`, at
+    most `workers` chunks in flight), with a progress bar over the episodes (a task on `progress`,
+    else a bar of its own). The arrays are the same on both backends: the learner's weights, the
+    expert/learner picks (drawn here from (seed + rnd)) and every episode's inputs are fixed before
+    the chunks run, and the chunks are put back in episode order."""
+    import contextlib
+
+    from rich.progress import Progress
+
+    check_backend(backend, address)
+    first, count = round_episodes(cfg, rnd)
+    weights = None
+    picks = None
+    if rnd > 0 and net is not None:
+        weights = {k: v.detach().cpu().numpy().copy() for k, v in net.state_dict().items()}
+        picks = np.random.default_rng(cfg.seed + rnd).random((cfg.budget, count)) >= cfg.beta
+    job = CollectJob(cfg.split, cfg.world_seed, cfg.budget, cfg.threads, weights)
+
+    def chunks_of(size: int) -> list[Chunk]:
+        return [
+            (
+                list(range(first + a, first + min(a + size, count))),
+                None if picks is None else picks[:, a : a + size],
+            )
+            for a in range(0, count, size)
+        ]
+
+    parts: dict[int, ChunkData] = {}
+    own = progress is None
+    with Progress(*_columns("{task.description}")) if own else contextlib.nullcontext(progress) as bar:
+        task = bar.add_task(f"round {rnd}", total=count, info=f"episodes ({backend})")
+
+        def take(i: int, data: ChunkData) -> None:
+            parts[i] = data
+            bar.advance(task, len(data[1]))
+
+        if backend == "ray":
+            from onboard.bench.ray_backend import ray_session, run_chunks
+
+            with ray_session(address, workers, task_cpus=cfg.threads) as (ray, slots):
+                chunks = chunks_of(max(1, count // (slots * 16)))  # as the bench's chunks
+                run_chunks(ray, collect_chunk, job, chunks, slots, take, task_cpus=cfg.threads)
+        else:
+            for i, c in enumerate(chunks_of(1)):
+                take(i, collect_chunk(job, c))
+        if not own:
+            bar.remove_task(task)
+    order = sorted(parts)
+    return {
+        "maps": np.concatenate([parts[i][0] for i in order]),
+        "trajs": np.concatenate([parts[i][1] for i in order]),
+        "labels": np.concatenate([parts[i][2] for i in order]),
+        "first": np.asarray(first),
+    }
+
+
+def check_backend(backend: str, address: str | None) -> None:
+    if backend not in ("local", "ray"):
+        raise UserError(f"--backend must be local or ray, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise UserError("--address names a Ray cluster: it needs --backend ray")
 
 
 def batch_observations(
@@ -248,42 +389,53 @@ def plot_curve(log: dict, path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------------ main
-def _collect(cfg: TrainConfig, root: Path, rnd: int, net: PolicyNet | None, encoder: Any, say: Any) -> Path:
+def _collect(
+    cfg: TrainConfig, root: Path, rnd: int, net: PolicyNet | None, say: Any, run: dict[str, Any]
+) -> Path:
+    """Round `rnd`'s data file OUT/data_<rnd>.npz, collected unless it is already there (resume)."""
     path = root / f"data_{rnd}.npz"
     if path.exists():
         return path
-    if rnd == 0:
-        first, count = 0, cfg.episodes + cfg.val_episodes
-    else:
-        first = cfg.episodes + cfg.val_episodes + (rnd - 1) * cfg.dagger_episodes
-        count = cfg.dagger_episodes
+    first, count = round_episodes(cfg, rnd)
     say(
-        f"round {rnd}: episodes {first}..{first + count - 1} ({'expert' if rnd == 0 else f'beta {cfg.beta}'})"
+        f"round {rnd}: episodes {first}..{first + count - 1} ({'expert' if rnd == 0 else f'beta {cfg.beta}'}"
+        f", backend {run['backend']})"
     )
-    inputs = [episode_inputs(encoder, cfg.split, i, cfg.world_seed) for i in range(first, first + count)]
-    maps = [m for m, _, _ in inputs]
     t0 = time.time()
-    learner = None if rnd == 0 else net
-    trajs, labels = rollouts(
-        maps,
-        [t for _, t, _ in inputs],
-        [s for _, _, s in inputs],
-        cfg.budget,
-        learner=learner,
-        beta=cfg.beta,
-        seed=cfg.seed + rnd,
+    data = collect_round(
+        cfg,
+        rnd,
+        net if rnd > 0 else None,
+        run["backend"],
+        run["address"],
+        run["workers"],
+        run.get("progress"),
     )
-    say(f"round {rnd}: {count} episodes rolled out in {time.time() - t0:.0f} s")
-    np.savez_compressed(path, maps=np.stack(maps), trajs=trajs, labels=labels, first=first)
+    wall = time.time() - t0
+    say(f"round {rnd}: {count} episodes collected in {wall:.1f} s")
+    run["collect"].append(
+        {"round": rnd, "episodes": count, "backend": run["backend"], "wall_s": round(wall, 2)}
+    )
+    np.savez_compressed(path, **data)
     return path
 
 
-def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
+def train(
+    cfg: TrainConfig,
+    resume: bool = False,
+    say: Any = print,
+    backend: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+) -> dict:
+    """The whole run. `backend` (local, ray), `address` and `workers` say where the rollouts are
+    collected (collect_round); the gradient steps run here, in torch, on both."""
     import torch
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import Progress
 
     from onboard.planners.attention_policy import PolicyNet, save_safetensors
 
+    check_backend(backend, address)
     torch.set_num_threads(cfg.threads)
     root = Path(cfg.out)
     root.mkdir(parents=True, exist_ok=True)
@@ -307,7 +459,8 @@ def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
         step, log = load_checkpoint(root, net, opt)
         say(f"resumed at step {step}")
     (root / "config.json").write_text(json.dumps(asdict(cfg), indent=1))
-    encoder = _encoder()
+    run: dict[str, Any] = {"backend": backend, "address": address, "workers": workers, "collect": []}
+    log.setdefault("collect", [])
     round_len = cfg.steps // (cfg.dagger_rounds + 1)
     t_start = time.time() - float(log["wall_s"])
 
@@ -321,10 +474,10 @@ def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
         )
         return maps, trajs, labels, train_ep
 
-    _collect(cfg, root, 0, None, encoder, say)
+    _collect(cfg, root, 0, None, say, run)
     rounds_ready = 1 + min(cfg.dagger_rounds, step // round_len) if round_len else 1
     for r in range(1, rounds_ready):
-        _collect(cfg, root, r, net, encoder, say)  # resumed: already on disk
+        _collect(cfg, root, r, net, say, run)  # resumed: already on disk
     maps, trajs, labels, train_ep = data(rounds_ready)
     vrng = np.random.default_rng(cfg.seed + 999)
     val_ep = vrng.integers(cfg.episodes, cfg.episodes + cfg.val_episodes, cfg.val_states)
@@ -341,21 +494,17 @@ def train(cfg: TrainConfig, resume: bool = False, say: Any = print) -> dict:
         net.train()
         return hits / len(ep)
 
-    columns = (
-        TextColumn("train"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} {task.fields[info]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns) as bar:
+    log["collect"].extend(run["collect"])
+    with Progress(*_columns("{task.description}")) as bar:
         task = bar.add_task("train", total=cfg.steps, completed=step, info="")
         net.train()
         while step < cfg.steps:
             if round_len and step > 0 and step % round_len == 0 and step // round_len < cfg.dagger_rounds + 1:
                 rnd = step // round_len
                 if rnd >= rounds_ready:
-                    _collect(cfg, root, rnd, net, encoder, bar.console.print)
+                    run["collect"], run["progress"] = [], bar
+                    _collect(cfg, root, rnd, net, bar.console.print, run)
+                    log["collect"].extend(run["collect"])
                     rounds_ready = rnd + 1
                     maps, trajs, labels, train_ep = data(rounds_ready)
                     log["rounds"].append(step)
@@ -446,6 +595,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--eval-every", type=int, default=d.eval_every, help=f"held-out check period ({d.eval_every})"
     )
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=("local", "ray"),
+        help="where the rollouts are collected: local (this process, default) or ray (the episodes "
+        "as Ray tasks, in chunks; the same data; the gradient steps stay here; see docs/rl.md)",
+    )
+    p.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="with --backend ray: a running Ray cluster (HOST:PORT, ray://HOST:PORT or auto); "
+        "default: a local instance on 127.0.0.1 for each collection round",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="with --backend ray: chunks in flight at most (a local instance gets that many CPUs "
+        "x --threads; default: all CPUs)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
     p.add_argument("--no-export", action="store_true", help="skip the ONNX export and parity check")
 
@@ -457,7 +625,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--steps, --batch, --episodes, --val-episodes and --budget must be >= 1")
     if not 0 <= cfg.beta <= 1:
         raise UserError("--beta must lie in [0, 1]")
-    log = train(cfg, resume=args.resume)
+    if args.workers is not None and args.backend != "ray":
+        raise UserError("--workers: the local backend collects in this process; it needs --backend ray")
+    log = train(cfg, resume=args.resume, backend=args.backend, address=args.address, workers=args.workers)
     print(
         json.dumps(
             {

@@ -20,9 +20,9 @@ import contextlib
 import logging
 import os
 import socket
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from types import ModuleType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from onboard.errors import UserError
 
@@ -38,6 +38,9 @@ if TYPE_CHECKING:
 
 _LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": a single-machine instance on loopback
 _THREADS_SET = False
+S = TypeVar("S")  # what every task of a run shares (put once)
+C = TypeVar("C")  # one chunk of work
+R = TypeVar("R")  # one chunk's result
 
 
 def _import_ray() -> ModuleType:
@@ -104,10 +107,65 @@ def _connect(ray: ModuleType, address: str | None, workers: int | None) -> bool:
     return True
 
 
-def _cancel(ray: ModuleType, pending: dict[ObjectRef[ChunkResult], int]) -> None:
+def _cancel(ray: ModuleType, pending: dict[ObjectRef[Any], int]) -> None:
     for ref in pending:
         with contextlib.suppress(Exception):  # already finished or its worker gone: nothing to stop
             ray.cancel(ref, force=True)
+
+
+@contextlib.contextmanager
+def ray_session(
+    address: str | None, workers: int | None, task_cpus: int = 1
+) -> Iterator[tuple[ModuleType, int]]:
+    """Ray, connected (a local instance on 127.0.0.1 without `address`, shut down at the end if this
+    call started it), and how many tasks of `task_cpus` CPUs may run at once: `workers` (at most
+    the cluster's), else the cluster's CPUs // task_cpus. Shared by the bench and train-policy."""
+    if workers is not None and workers <= 0:
+        raise UserError(f"--workers must be positive, got {workers}")
+    ray = _import_ray()
+    started = _connect(ray, address, None if workers is None else workers * task_cpus)
+    try:
+        fit = max(1, int(ray.cluster_resources().get("CPU", 1)) // task_cpus)
+        yield ray, (min(workers, fit) if workers else fit)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_chunks(
+    ray: ModuleType,
+    fn: Callable[[S, C], R],
+    shared: S,
+    chunks: Sequence[C],
+    slots: int,
+    on_result: Callable[[int, R], None],
+    task_cpus: int = 1,
+) -> None:
+    """fn(shared, chunk) for every chunk as a Ray task, at most `slots` in flight; on_result(chunk
+    index, result) as each finishes (in completion order). A task's UserError is re-raised as one;
+    on any error or interrupt the tasks still running are cancelled."""
+    task = ray.remote(num_cpus=task_cpus, max_retries=0)(fn)
+    shared_ref = ray.put(shared)
+    pending: dict[ObjectRef[R], int] = {}
+    todo = iter(enumerate(chunks))
+    try:
+        while True:
+            while len(pending) < slots and (item := next(todo, None)) is not None:
+                pending[task.remote(shared_ref, item[1])] = item[0]
+            if not pending:
+                break
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                on_result(pending.pop(ref), ray.get(ref))
+    except ray.exceptions.RayTaskError as exc:
+        _cancel(ray, pending)
+        cause = getattr(exc, "cause", None)
+        if isinstance(cause, UserError):
+            raise UserError(str(cause)) from None
+        raise
+    except BaseException:  # KeyboardInterrupt included: stop the chunks still running
+        _cancel(ray, pending)
+        raise
 
 
 def run_ray(
@@ -119,41 +177,14 @@ def run_ray(
     advance: Callable[[int], None],
 ) -> int:
     """Run `eps` as Ray tasks into `results` (index -> EpisodeMetrics); returns the worker count."""
-    if workers is not None and workers <= 0:
-        raise UserError(f"--workers must be positive, got {workers}")
-    ray = _import_ray()
-    started = _connect(ray, address, workers)
-    try:
-        cpus = int(ray.cluster_resources().get("CPU", 1)) or 1
-        slots = min(workers, cpus) if workers else cpus
+    with ray_session(address, workers) as (ray, slots):
         chunk = max(1, len(eps) // (slots * 16))  # as the local pool's chunksize
         chunks = [eps[i : i + chunk] for i in range(0, len(eps), chunk)]
-        task = ray.remote(num_cpus=1, max_retries=0)(_run_chunk)
-        opts_ref = ray.put(opts)
-        pending: dict[ObjectRef[ChunkResult], int] = {}
-        todo = iter(chunks)
-        try:
-            while True:
-                while len(pending) < slots and (c := next(todo, None)) is not None:
-                    pending[task.remote(opts_ref, c)] = len(c)
-                if not pending:
-                    break
-                done, _ = ray.wait(list(pending), num_returns=1)
-                for ref in done:
-                    n = pending.pop(ref)
-                    for i, m in ray.get(ref):
-                        results[i] = m
-                    advance(n)
-        except ray.exceptions.RayTaskError as exc:
-            _cancel(ray, pending)
-            cause = getattr(exc, "cause", None)
-            if isinstance(cause, UserError):
-                raise UserError(str(cause)) from None
-            raise
-        except BaseException:  # KeyboardInterrupt included: stop the chunks still running
-            _cancel(ray, pending)
-            raise
+
+        def take(_: int, done: ChunkResult) -> None:
+            for i, m in done:
+                results[i] = m
+            advance(len(done))
+
+        run_chunks(ray, _run_chunk, opts, chunks, slots, take)
         return slots
-    finally:
-        if started:
-            ray.shutdown()
