@@ -18,13 +18,19 @@ PLANNERS: dict[str, Callable[[], Planner]] = {
     "lookahead": LookaheadPlanner,
     "rl": RLPlanner,
 }
+# Planners that run a model and take the device profile's thread count (`threads=`): rl's
+# onnxruntime session (intra-op threads). The others are single-threaded numpy.
+THREADED_PLANNERS: dict[str, Callable[..., Planner]] = {"rl": RLPlanner}
 
 
-def make_planner(name: str) -> Planner:
-    try:
-        return PLANNERS[name]()
-    except KeyError:
-        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}") from None
+def make_planner(name: str, threads: int | None = None) -> Planner:
+    """A planner by name. `threads` (a mission's device profile `threads`, `searchtta profile`'s
+    thread count) reaches the planners that run a model (THREADED_PLANNERS); None: their default."""
+    if name not in PLANNERS:
+        raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNERS)}")
+    if threads is not None and name in THREADED_PLANNERS:
+        return THREADED_PLANNERS[name](threads=threads)
+    return PLANNERS[name]()
 
 
-__all__ = ["PLANNERS", "Planner", "make_planner"]
+__all__ = ["PLANNERS", "THREADED_PLANNERS", "Planner", "make_planner"]

@@ -191,7 +191,7 @@ def build_parts(
         else None
     )
 
-    planner = make_planner(cfg.planner)
+    planner = make_planner(cfg.planner, threads=profile.threads)  # rl: its onnxruntime threads
     start = start_cell(cfg, scenario, grid, planner)
     clock, veh = make_vehicle(vehicle, cfg, grid, start, speedup)
     source = make_source(cfg, grid, scenario)

@@ -108,18 +108,22 @@ def _budget_checks(
     return checks
 
 
-def planner_latencies(score_map: np.ndarray, n: int, steps: int) -> dict[str, dict[str, Any]]:
+def planner_latencies(
+    score_map: np.ndarray, n: int, steps: int, threads: int | None = None
+) -> dict[str, dict[str, Any]]:
     """Median and p95 decision time of every registered planner, flying `steps` moves over the map
-    (the runtime calls next_cell once per move, in its planner thread)."""
+    (the runtime calls next_cell once per move, in its planner thread). `threads`: the profile's
+    thread count, given to the planners that run a model (rl's onnxruntime session), as a mission
+    builds them."""
     from onboard.core.episode import EpisodeState
-    from onboard.planners import PLANNERS, make_planner
+    from onboard.planners import PLANNERS, THREADED_PLANNERS, make_planner
     from onboard.planners.base import Planner
     from onboard.vision.profiling import time_median
 
     out: dict[str, dict[str, Any]] = {}
     for name in PLANNERS:
         try:
-            planner = make_planner(name)
+            planner = make_planner(name, threads=threads)
             start = planner.start_cell((n // 2, n // 2), n)
             state = EpisodeState(
                 targets=np.zeros((0, 2)), start=start, budget=10**6, n=n, connectivity=planner.connectivity
@@ -138,6 +142,8 @@ def planner_latencies(score_map: np.ndarray, n: int, steps: int) -> dict[str, di
             "p95_s": float(np.percentile(runs, 95)),
             "decisions": len(runs),
         }
+        if name in THREADED_PLANNERS:
+            out[name]["threads"] = int(getattr(planner, "threads", threads or 1))
     return out
 
 
@@ -440,7 +446,7 @@ def run_profile(args: argparse.Namespace, say: Say = lambda _msg: None) -> dict[
     ps = time_median(lambda: state.step(planner.next_cell(state)), max(50, args.repeats))
     result.update(planner_step_s=ps.median_s, planner_steps_timed=len(ps.runs_s))
     result["planner_decision_s"] = planner_latencies(
-        encoder.score_map(query).planner, cfg.grid, max(50, args.repeats)
+        encoder.score_map(query).planner, cfg.grid, max(50, args.repeats), threads=threads
     )
     gc.collect()
     result["peak_rss_mb"] = peak_rss_mb()  # the runtime path, before the whole-encoder procedures
@@ -557,7 +563,8 @@ def _render(result: dict[str, Any], console: Console, scope: str) -> None:
         if "unavailable" in lat:
             table.add_row(f"planner decision, {name}", "unavailable", "-", lat["unavailable"][:60])
             continue
-        row(f"planner decision, {name} (median, p95 {_amount(lat['p95_s'], 's')})", lat["median_s"])
+        on = f", {lat['threads']} thread{'s' if lat['threads'] != 1 else ''}" if "threads" in lat else ""
+        row(f"planner decision, {name} (median, p95 {_amount(lat['p95_s'], 's')}{on})", lat["median_s"])
     label = "peak RSS, runtime path" + (" (fresh process)" if "runtime_path" in result else "")
     row(label, result["peak_rss_mb"], "peak_rss_mb", unit="MiB")
     row("peak RSS, incl. reference", result["peak_rss_mb_total"], unit="MiB")
