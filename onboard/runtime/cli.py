@@ -271,6 +271,7 @@ def _report(summary: dict[str, Any], paths: dict[str, Path]) -> None:
         "clock_speedup",
         "loop_lag_max_ms",
         "loop_lag_tta_max_ms",
+        "loop_lag_tta_on_cpu_max_ms",
         "loop_cpu_max_ms",
         "wall_s",
         "startup_s",

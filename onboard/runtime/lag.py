@@ -21,6 +21,8 @@ Two more figures answer "did the TTA update hold the loop off?" (issue 16):
   machine, the hypervisor - did not run the process. On this project's 2-vCPU development VM,
   stalls of 20-65 ms happen under CPU load with no TTA running, and in a bare asyncio probe
   that does nothing else (`python -m onboard.tools.loop_lag_bench`, docs/profiles.md).
+- `loop_lag_tta_on_cpu_max_ms`: the TTA-window maximum without the off-CPU stalls - how long our
+  own threads (the loop, or the worker holding the GIL) held the loop off while an update ran.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class LoopLagMonitor:
         self.interval_s = interval_s
         self.busy = busy  # is a TTA update running now? (TTAScheduler.busy)
         self.max_lag_tta_s = 0.0
+        self.max_lag_tta_on_cpu_s = 0.0  # ... over the TTA intervals that were not off-CPU stalls
         self.samples_tta = 0
         self.off_cpu_stalls = 0
         self.max_lag_s = 0.0
@@ -60,10 +63,13 @@ class LoopLagMonitor:
             lag = max(0.0, time.perf_counter() - t0 - self.interval_s)
             loop_cpu = time.thread_time() - c0
             process_cpu = time.process_time() - p0
+            off_cpu = lag > OFF_CPU_STALL_S and process_cpu < OFF_CPU_FRACTION * lag
+            self.off_cpu_stalls += off_cpu
             if busy_start or (self.busy is not None and self.busy()):
                 self.samples_tta += 1
                 self.max_lag_tta_s = max(self.max_lag_tta_s, lag)
-            self.off_cpu_stalls += lag > OFF_CPU_STALL_S and process_cpu < OFF_CPU_FRACTION * lag
+                if not off_cpu:
+                    self.max_lag_tta_on_cpu_s = max(self.max_lag_tta_on_cpu_s, lag)
             self.max_loop_cpu_s = max(self.max_loop_cpu_s, loop_cpu)
             self.samples += 1
             self._sum += lag
@@ -85,6 +91,7 @@ class LoopLagMonitor:
             "loop_lag_over_50ms": self.over_50ms,
             "loop_cpu_max_ms": round(1000.0 * self.max_loop_cpu_s, 3),
             "loop_lag_tta_max_ms": round(1000.0 * self.max_lag_tta_s, 3),
+            "loop_lag_tta_on_cpu_max_ms": round(1000.0 * self.max_lag_tta_on_cpu_s, 3),
             "loop_lag_tta_samples": self.samples_tta,
             "loop_lag_off_cpu_stalls": self.off_cpu_stalls,
             "loop_lag_worst": [

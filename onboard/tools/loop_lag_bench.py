@@ -7,9 +7,11 @@ fast `mlp` scope every 8 steps) `--runs` times with TTA and as many times withou
 and between them a bare asyncio probe (the same 5 ms sleep as the mission's monitor, in a fresh
 process that does nothing else) for as long as one mission flies. Each mission is a fresh
 process, as on the vehicle. Reported per arm: the loop lag's maximum over the whole flight, its
-maximum over the intervals in which a TTA update was running, the off-CPU stalls (late by
-> 20 ms while the process used almost no CPU: the OS or hypervisor did not run it) and the
-loop thread's own CPU maximum per interval.
+maximum over the intervals in which a TTA update was running (and that maximum without the
+off-CPU stalls: what our own threads held the loop off), the off-CPU stalls (late by > 20 ms
+while the process used almost no CPU: a blocking call, or the OS or hypervisor not running it)
+and the loop thread's own CPU maximum per interval. The bare probe shows what the machine
+itself does to a process that holds nothing.
 
 Without --bundle it first builds a random-weight ViT-L/14@336 bundle (fp32 trunk, ~40 s,
 1.2 GB in a temporary folder).
@@ -56,6 +58,7 @@ BARE_PROBE = textwrap.dedent(
 KEYS = (
     "loop_lag_max_ms",
     "loop_lag_tta_max_ms",
+    "loop_lag_tta_on_cpu_max_ms",
     "loop_lag_off_cpu_stalls",
     "loop_cpu_max_ms",
     "loop_lag_samples",
@@ -134,12 +137,21 @@ def main(argv: list[str] | None = None) -> int:
                         row = fly(bundle, work, tta=arm == "tta")
                 runs.append({"arm": arm, "run": i, **{k: row.get(k) for k in (*KEYS, "wall_s")}})
     table = Table(title="loop lag (each row one fresh process)")
-    for col in ("arm", "run", "max ms", "max while TTA ran, ms", "off-CPU stalls", "loop CPU max ms"):
+    cols = (
+        "arm",
+        "run",
+        "max ms",
+        "max while TTA ran, ms",
+        "... on-CPU, ms",
+        "off-CPU stalls",
+        "loop CPU max ms",
+    )
+    for col in cols:
         table.add_column(col, overflow="fold")
     table.add_column("samples (TTA)")
     table.add_column("TTA applied")
     for r in runs:
-        cells = [str(r.get(c, "")) for c in ("arm", "run", *KEYS[:4])]
+        cells = [str(r.get(c, "")) for c in ("arm", "run", *KEYS[:5])]
         cells.append(f"{r.get('loop_lag_samples')} ({r.get('loop_lag_tta_samples', '-')})")
         cells.append(str(r.get("tta_updates_applied", "-")))
         table.add_row(*(c.replace("None", "-") for c in cells))

@@ -43,12 +43,33 @@ def test_lag_is_attributed_to_the_tta_window_and_off_cpu_stalls_are_told_apart()
     assert during["loop_lag_tta_max_ms"] >= 1000 * BLOCK_S - 10
     assert during["loop_lag_tta_samples"] >= 2
     assert during["loop_lag_off_cpu_stalls"] >= 1  # the process slept through the stall
+    assert during["loop_lag_tta_on_cpu_max_ms"] < during["loop_lag_tta_max_ms"]  # ... and it is told apart
     # The CPU-bound block outside the window raises the overall max and the loop CPU, but neither
     # the TTA-window figure nor the off-CPU count (the process computed through it).
     assert after["loop_lag_tta_max_ms"] == during["loop_lag_tta_max_ms"]
     assert after["loop_cpu_max_ms"] >= 1000 * BLOCK_S - 1
     assert after["loop_lag_off_cpu_stalls"] == during["loop_lag_off_cpu_stalls"]
     assert after["loop_lag_max_ms"] >= 1000 * BLOCK_S - 10
+    assert after["loop_lag_tta_on_cpu_max_ms"] == during["loop_lag_tta_on_cpu_max_ms"]
+
+
+def test_a_cpu_bound_block_while_tta_runs_is_on_cpu_lag():
+    busy = {"now": False}
+    monitor = LoopLagMonitor(busy=lambda: busy["now"])
+
+    async def scenario() -> dict:
+        task = asyncio.create_task(monitor.run())
+        await asyncio.sleep(0.02)
+        busy["now"] = True
+        await asyncio.sleep(0.01)
+        _burn_cpu(BLOCK_S)  # our own code computing on the loop while an update runs
+        await asyncio.sleep(0.02)
+        task.cancel()
+        return monitor.report()
+
+    report = asyncio.run(scenario())
+    assert report["loop_lag_tta_on_cpu_max_ms"] >= 1000 * BLOCK_S - 10
+    assert report["loop_lag_tta_on_cpu_max_ms"] == report["loop_lag_tta_max_ms"]
 
 
 def test_without_a_busy_probe_no_interval_counts_as_a_tta_window():
