@@ -205,3 +205,44 @@ def fit_readout(
             break
         beta, value, grad, hess = trial, v_new, g_new, h_new
     return beta, start - value
+
+
+def poisson_log_likelihood(
+    p: np.ndarray, visits: np.ndarray, counts: np.ndarray, fp_intensity: float
+) -> float:
+    """SPPP log-likelihood of summed counts at distinct patches with scores p when the detector
+    adds a known false-positive intensity `fp_intensity` (count units per visit) and the target
+    scale kappa (counts per unit score) is maximised out:
+
+        ll = max_kappa sum c log(kappa p + f) - kappa sum visits p     (constants in p dropped)
+
+    With f = 0 this is profile_log_likelihood with phi = 0 (plus a constant), so a gain between
+    two maps is the same; with f > 0 a detection where the map says nothing lives costs at most
+    log(f): it can be a false positive, and the fitted kappa, not a fixed floor in score units,
+    says how likely. 0 without detections. kappa solves the concave 1-D stationarity equation
+    sum c p / (kappa p + f) = sum visits p (bisection on the log scale)."""
+    total = float(counts.sum())
+    if total <= 0:
+        return 0.0
+    p = np.maximum(np.asarray(p, dtype=np.float64), 0.0)
+    f = max(float(fp_intensity), 0.0)
+    mass = float((visits * p).sum())
+    if mass <= 0:
+        return float((counts * np.log(max(f, LOG_EPS))).sum())
+    if f <= 0:
+        kappa = total / mass
+    else:
+        slope0 = float((counts * p).sum()) / f  # d ll / d kappa at kappa = 0 is slope0 - mass
+        if slope0 <= mass:
+            kappa = 0.0  # the detections are explained by false positives alone
+        else:
+            lo, hi = 0.0, total / mass  # at kappa = C / mass the derivative is <= 0
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                if float((counts * p / (mid * p + f)).sum()) > mass:
+                    lo = mid
+                else:
+                    hi = mid
+            kappa = 0.5 * (lo + hi)
+    lam = kappa * np.maximum(p, LOG_EPS) if f <= 0 else kappa * p + f
+    return float((counts * np.log(lam)).sum() - kappa * mass)

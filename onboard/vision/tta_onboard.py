@@ -3,10 +3,12 @@
     engine = make_engine(encoder, query, mode="onboard")   # or mode="reference" (onboard/vision/tta.py)
     planner_map = engine.update(samples, step)             # None: rejected, keep the current map
 
-`onboard` (OnboardTTA): the scale-free SPPP likelihood (onboard/core/sppp.py) fitted by damped
-Newton in one logit offset per habitat cluster of the tile (k-means of the patch embeddings), a
-Gaussian trust region around the query, the detector's false-positive floor, and acceptance only
-when the fit explains the observations better than the query's map by a margin. The bench (onboard/bench/synth_suite.py) and the
+`onboard` (OnboardTTA): the reference step (scope `mlp`), kept only when its map explains every
+sample so far better than the query's map by a margin under the scale-free SPPP likelihood
+(onboard/core/sppp.py; the detector's false-positive floor, gains in report units for
+confidence-weighted counts), with its own margin for a noisy detector and a revert to the
+query's map when a kept map stops explaining the samples. `habitat` (HabitatTTA): one logit
+offset per habitat cluster fitted by damped Newton. The bench (onboard/bench/synth_suite.py) and the
 flight (onboard/runtime/assemble.py build_tta) both build their engines with make_engine.
 """
 
@@ -17,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from onboard.core.regions import kmeans
 from onboard.core.scoremap import ScoreMap, to_grid
@@ -26,6 +29,7 @@ from onboard.core.sppp import (
     TTA_MODES,
     Sample,
     fit_readout,
+    poisson_log_likelihood,
     profile_log_likelihood,
     sample_indices,
     visit_table,
@@ -38,7 +42,19 @@ from onboard.vision.tta import TTAEngine
 HABITAT_REGIONS = 8  # k-means clusters of the tile's patch embeddings, each with its own logit offset
 PRIOR_PRECISION = 0.3  # Gaussian prior on the offsets: sd 1.8 logits (the trust region around the query)
 MIN_GAIN_NATS = 1.0  # accept an update only if it explains the samples this much better than the query
+# The onboard mode (issue 13 round 2, docs/data/tta/tuning_round2.txt): the perfect sensor's margin,
+# a noisy detector's (in report units), and the revert rule: a kept map whose gain on the samples
+# so far falls below REVERT_FACTOR x the margin gives way to the query's map.
+ONBOARD_MIN_GAIN = 1.5
+NOISY_MIN_GAIN = 0.5
+REVERT_FACTOR = 2.0
+# The line search on the step's length (x the reference lr): the perfect sensor tries three, a noisy
+# detector only the reference step (longer steps there mostly fit the false positives).
+ONBOARD_SCALES = (0.5, 1.0, 2.0)
+NOISY_SCALES = (1.0,)
 NEWTON_ITERATIONS = 20
+MAX_CANDIDATES = 4  # onboard: at most this many step scales per update (one map regeneration each)
+LIKELIHOODS = ("profile", "poisson")
 
 
 def false_positive_floor(
@@ -66,8 +82,9 @@ def likelihood_gain(p: np.ndarray, p0: np.ndarray, idx: np.ndarray, counts: np.n
 class UpdateRecord:
     step: int
     accepted: bool
-    reason: str  # accepted | no_detections | not_better
+    reason: str  # accepted | no_detections | not_better | reverted (onboard: back to the query's map)
     gain: float | None = None  # penalised log-likelihood gain of the fit over the query (nats)
+    scale: float | None = None  # onboard mode: the step scale of the best candidate
 
 
 class HabitatTTA:
@@ -160,12 +177,25 @@ class OnboardTTA:
     step, kept only when it explains the observations.
 
     Each update runs the reference engine (TTAEngine: one SPPP-loss Adam step from the base
-    weights on `scope`, the paper's lr schedule times the bundle's scale), then compares the
-    scale-free SPPP log-likelihood of every sample so far under the new map's patch scores with
-    the query's own map. The new map is kept only if it gains at least `min_gain` nats;
-    otherwise the update is rejected (None: the scheduler keeps the current map), so an update
-    that does not explain the detections better - in domain, where the query is already right,
-    or on a lone false positive below the detector's floor - never replaces a good map.
+    weights on `scope`, the paper's lr schedule times the bundle's scale). With `scales`, the same
+    step direction is also tried at those multiples of its size (a line search on the lr scale:
+    one more map regeneration each, no more gradients). Each candidate map is scored by the SPPP
+    log-likelihood of every sample so far against the query's own map (`likelihood`: "profile",
+    the scale-free likelihood with the detector's false-positive floor in score units; "poisson",
+    the known false-positive intensity with the target scale profiled out); confidence-weighted
+    counts are brought back to report units (`dispersion`: the gain divided by the mean weight
+    of a positive sample, so a margin means the same evidence whatever the detector's
+    confidences). The best candidate, less `move_cost` nats per unit of scale, is kept only if
+    that reaches the margin: `min_gain` nats for the perfect sensor, `noisy_min_gain` for a
+    detector with a stated false-positive rate or confidence-weighted counts (their evidence is
+    flattened by the false-positive floor; a margin tuned for exact counts rejected nearly every
+    update). Otherwise the update is rejected (None: the scheduler keeps the current map), so an
+    update that does not explain the detections better - in domain, where the query is already
+    right, or on a lone false positive - never replaces a good map; and where a map kept earlier
+    no longer explains the samples so far by `revert_factor` x the margin, the query's own map
+    comes back ("reverted"). `keep_better`: a new map must also beat the kept one. The perfect
+    sensor searches `scales`, a noisy detector `noisy_scales` (a longer step mostly fits false
+    positives there). Defaults: docs/tta.md "Tuning" (issue 13 round 2; tuning seeds only).
     """
 
     mode = "onboard"
@@ -174,19 +204,55 @@ class OnboardTTA:
         self,
         engine: TTAEngine,
         base_probabilities: np.ndarray,
-        min_gain: float = MIN_GAIN_NATS,
+        min_gain: float = ONBOARD_MIN_GAIN,
         fp_per_step: float = 0.0,
         floor: float = LOG_EPS,
+        scales: Sequence[float] = ONBOARD_SCALES,
+        move_cost: float = 0.0,
+        likelihood: str = "profile",
+        dispersion: bool = True,
+        revert_factor: float | None = REVERT_FACTOR,
+        noisy_min_gain: float | None = NOISY_MIN_GAIN,
+        keep_better: bool = False,
+        noisy_scales: Sequence[float] = NOISY_SCALES,
     ) -> None:
-        if min_gain < 0 or fp_per_step < 0:
-            raise UserError("onboard TTA needs min_gain >= 0 and fp_per_step >= 0")
+        if min_gain < 0 or fp_per_step < 0 or move_cost < 0:
+            raise UserError("onboard TTA needs min_gain >= 0, fp_per_step >= 0 and move_cost >= 0")
+        for ts in (scales, noisy_scales):
+            if not ts or len(ts) > MAX_CANDIDATES or not all(float(t) > 0 for t in ts):
+                raise UserError(f"onboard TTA needs 1..{MAX_CANDIDATES} step scales, each > 0, got {ts!r}")
+        if likelihood not in LIKELIHOODS:
+            raise UserError(
+                f"unknown onboard TTA likelihood {likelihood!r}; choose one of {', '.join(LIKELIHOODS)}"
+            )
         self.engine, self.grid = engine, int(engine.grid)
         self.p0 = np.asarray(base_probabilities, dtype=np.float64).reshape(-1)
         if self.p0.size != self.grid * self.grid or not np.all(np.isfinite(self.p0)):
             raise UserError(f"onboard TTA needs {self.grid}x{self.grid} finite base probabilities")
         self.min_gain, self.fp_per_step, self.floor = float(min_gain), float(fp_per_step), float(floor)
+        self.scales = tuple(float(t) for t in scales)
+        self.noisy_scales = tuple(float(t) for t in noisy_scales)
+        self.move_cost, self.likelihood, self.dispersion = float(move_cost), likelihood, bool(dispersion)
+        self.revert_factor = None if revert_factor is None else float(revert_factor)
+        self.noisy_min_gain = None if noisy_min_gain is None else float(noisy_min_gain)
+        self.keep_better = bool(keep_better)
         self.history: list[UpdateRecord] = []
         self.last_scores: ScoreMap | None = None
+
+    def gain(self, p: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> float:
+        """Log-likelihood of the samples under patch scores p minus under the query's (nats, in
+        report units when `dispersion`)."""
+        unit = report_weight(counts) if self.dispersion else 1.0
+        if self.likelihood == "poisson":
+            patches, visits, summed = visit_table(idx, counts)
+            f = self.fp_per_step * unit  # false positives per visit, in the counts' units
+            ll = poisson_log_likelihood(p[patches], visits, summed, f) - poisson_log_likelihood(
+                self.p0[patches], visits, summed, f
+            )
+        else:
+            phi = false_positive_floor(self.p0, idx, counts, self.fp_per_step, self.floor)
+            ll = likelihood_gain(p, self.p0, idx, counts, phi)
+        return ll / unit
 
     def update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         idx, counts = sample_indices(samples, self.grid)
@@ -195,17 +261,69 @@ class OnboardTTA:
         if not counts.sum() > 0:  # no detections: nothing to explain, and the step would only lower
             self.history.append(UpdateRecord(step, False, "no_detections"))
             return None
-        new_map = self.engine.update(samples, step)
-        scores = self.engine.last_scores
-        assert scores is not None  # set by every TTAEngine.update
-        phi = false_positive_floor(self.p0, idx, counts, self.fp_per_step, self.floor)
-        gain = likelihood_gain(scores.probabilities.reshape(-1), self.p0, idx, counts, phi)
-        if not gain >= self.min_gain:
-            self.history.append(UpdateRecord(step, False, "not_better", gain))
+        self.engine.update(samples, step)
+        stepped = self.engine.last_scores
+        assert stepped is not None  # set by every TTAEngine.update
+        steps = [p.detach() - b for p, b in zip(self.engine.params, self.engine._base, strict=True)]
+        best: tuple[float, float, float, ScoreMap] | None = None  # (score, gain, scale, map)
+        for t in self.noisy_scales if self.noisy(counts) else self.scales:
+            scores = stepped if t == 1.0 else rescaled_scores(self.engine, steps, t)
+            g = self.gain(scores.probabilities.reshape(-1), idx, counts)
+            score = g - self.move_cost * t
+            if best is None or score > best[0]:
+                best = (score, g, t, scores)
+        assert best is not None
+        score, g, t, scores = best
+        current = self._current_gain(idx, counts)
+        margin = self.margin(counts)
+        if score >= margin and not (self.keep_better and current is not None and g <= current):
+            self.history.append(UpdateRecord(step, True, "accepted", g, t))
+            self.last_scores = scores
+            return scores.planner
+        if current is not None and self.revert_factor is not None and current < self.revert_factor * margin:
+            # the map kept earlier no longer explains the samples as well as the query: back to it
+            self.history.append(UpdateRecord(step, True, "reverted", current, 0.0))
+            self.last_scores = None
+            return ScoreMap.from_probabilities(to_grid(self.p0, self.grid)).planner
+        self.history.append(UpdateRecord(step, False, "not_better", g, t))
+        return None
+
+    def margin(self, counts: np.ndarray) -> float:
+        """The acceptance margin (nats): `noisy_min_gain` for a detector that is not the perfect
+        sensor (false positives stated, or confidence-weighted counts), else `min_gain`."""
+        return (
+            self.noisy_min_gain if self.noisy(counts) and self.noisy_min_gain is not None else self.min_gain
+        )
+
+    def noisy(self, counts: np.ndarray) -> bool:
+        """Not the perfect sensor: a false-positive rate stated, or confidence-weighted counts."""
+        return self.fp_per_step > 0 or report_weight(counts) != 1.0
+
+    def _current_gain(self, idx: np.ndarray, counts: np.ndarray) -> float | None:
+        """The gain of the map kept now (None: the query's own map) on the samples so far."""
+        if self.last_scores is None:
             return None
-        self.history.append(UpdateRecord(step, True, "accepted", gain))
-        self.last_scores = scores
-        return new_map
+        return self.gain(self.last_scores.probabilities.reshape(-1), idx, counts)
+
+
+def rescaled_scores(engine: TTAEngine, steps: Sequence[torch.Tensor], scale: float) -> ScoreMap:
+    """The map of the engine's last step taken `scale` times as far (weights base + scale * step;
+    the step direction is the reference one, only its length changes): one map regeneration."""
+    with torch.no_grad():
+        for p, b, d in zip(engine.params, engine._base, steps, strict=True):
+            p.copy_(b + scale * d)
+    engine._deltas = None  # bf16 map: recomputed from the weights' change
+    probs = engine.map_scores().double().numpy()
+    return ScoreMap.from_probabilities(to_grid(probs, engine.grid))
+
+
+def report_weight(counts: np.ndarray) -> float:
+    """Mean count of a positive sample when the counts are confidence weights (any fractional
+    count), else 1 (the perfect sensor's counts are events)."""
+    positive = counts[counts > 0]
+    if positive.size == 0 or np.all(positive == np.round(positive)):
+        return 1.0
+    return float(positive.mean())
 
 
 def make_engine(

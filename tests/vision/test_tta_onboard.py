@@ -6,11 +6,22 @@ import pytest
 from onboard.bench.synth_suite import default_model_dir
 from onboard.core.metrics import rmse
 from onboard.core.regions import Regions
+from onboard.core.sppp import sample_indices
 from onboard.errors import UserError
+from onboard.vision import tta_onboard
 from onboard.vision.bundle import load_bundle
 from onboard.vision.encoder import SatelliteEncoder
 from onboard.vision.tta import TTAEngine
-from onboard.vision.tta_onboard import HabitatTTA, OnboardTTA, make_engine
+from onboard.vision.tta_onboard import (
+    NOISY_MIN_GAIN,
+    ONBOARD_MIN_GAIN,
+    ONBOARD_SCALES,
+    HabitatTTA,
+    OnboardTTA,
+    make_engine,
+    report_weight,
+    rescaled_scores,
+)
 
 QUERY = np.random.default_rng(5).normal(size=16)
 REGIONS = Regions(np.array([0] * 8 + [1] * 8), 2)
@@ -142,12 +153,12 @@ def test_onboard_keeps_the_reference_map_only_when_it_explains_the_detections():
     cells, hits, names = _cells(ep)
     crop, forest = cells == names.index("cropland"), cells == names.index("forest")
     found = [c for c in hits if crop[c]][:6]
-    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:60]
+    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:90]
     samples = [(c, 0) for c in empty] + [(c, 1) for c in found]
     reference = make_engine(enc, ep.query, mode="reference", scope="mlp").update(samples, 120)
     onboard = make_engine(enc, ep.query, mode="onboard")
     kept = onboard.update(samples, 120)
-    assert kept is not None and onboard.history[-1].accepted and onboard.history[-1].gain >= 1.0
+    assert kept is not None and onboard.history[-1].accepted and onboard.history[-1].gain >= onboard.min_gain
     np.testing.assert_allclose(kept, reference)
     strict = make_engine(enc, ep.query, mode="onboard")
     strict.min_gain = onboard.history[-1].gain + 1.0
@@ -180,3 +191,142 @@ def test_a_lone_false_positive_is_not_accepted_by_the_onboard_mode():
     samples = [(c, 0) for c in path] + [(divmod(int(order[0]), 24), 0.4)]
     eng = make_engine(enc, ep.query, mode="onboard", fp_per_step=0.02)
     assert eng.update(samples, 120) is None and eng.history[-1].reason == "not_better"
+
+
+# -- the onboard mode's line search, dispersion and revert (issue 13, round 2) ---------------------
+def _missed_habitat_samples():
+    ep, enc = _shipped()
+    cells, hits, names = _cells(ep)
+    crop, forest = cells == names.index("cropland"), cells == names.index("forest")
+    found = [c for c in hits if crop[c]][:6]
+    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:90]
+    return ep, enc, [(c, 0) for c in empty] + [(c, 1) for c in found]
+
+
+def test_a_rescaled_step_interpolates_between_the_query_and_the_step():
+    """Scale 1 is the reference step's own map, scale 0 the query's: the line search moves only
+    the step's length along the reference direction."""
+    ep, enc, samples = _missed_habitat_samples()
+    eng = make_engine(enc, ep.query, mode="onboard")
+    eng.engine.update(samples, 120)
+    stepped = eng.engine.last_scores.probabilities
+    steps = [p.detach() - b for p, b in zip(eng.engine.params, eng.engine._base, strict=True)]
+    np.testing.assert_allclose(rescaled_scores(eng.engine, steps, 1.0).probabilities, stepped, atol=1e-6)
+    np.testing.assert_allclose(
+        rescaled_scores(eng.engine, steps, 0.0).probabilities.reshape(-1), eng.p0, atol=1e-6
+    )
+    half = rescaled_scores(eng.engine, steps, 0.5).probabilities.reshape(-1)
+    assert 0 < np.abs(half - eng.p0).mean() < np.abs(stepped.reshape(-1) - eng.p0).mean()
+
+
+def test_the_line_search_keeps_the_scale_that_explains_the_samples_best():
+    ep, enc, samples = _missed_habitat_samples()
+    eng = make_engine(enc, ep.query, mode="onboard")
+    eng.scales = (0.25, 0.5, 1.0, 2.0)
+    kept = eng.update(samples, 120)
+    assert kept is not None and eng.history[-1].accepted
+    idx, counts = sample_indices(samples, 24)
+    eng.engine.update(samples, 120)  # the same step again (deterministic), to rescale it here
+    steps = [p.detach() - b for p, b in zip(eng.engine.params, eng.engine._base, strict=True)]
+    gains = {
+        t: eng.gain(rescaled_scores(eng.engine, steps, t).probabilities.reshape(-1), idx, counts)
+        for t in eng.scales
+    }
+    assert eng.history[-1].scale == max(gains, key=gains.get)
+    assert eng.history[-1].gain == pytest.approx(max(gains.values()), abs=1e-6)
+    np.testing.assert_allclose(
+        kept, rescaled_scores(eng.engine, steps, eng.history[-1].scale).planner, atol=1e-6
+    )
+    # a cost per unit of scale makes a shorter step win when the gains are close
+    costly = make_engine(enc, ep.query, mode="onboard")
+    costly.scales, costly.move_cost = eng.scales, 1e3
+    costly.min_gain = 0.0
+    costly.update(samples, 120)
+    assert costly.history[-1].scale == 0.25 and not costly.history[-1].accepted
+
+
+def test_the_onboard_mode_refuses_too_many_candidates(encoder):
+    ref = make_engine(encoder, QUERY, mode="reference", regions=REGIONS)
+    with pytest.raises(UserError, match="step scales"):
+        OnboardTTA(ref, np.zeros(16), scales=(0.25, 0.5, 1.0, 2.0, 4.0))
+    with pytest.raises(UserError, match="likelihood"):
+        OnboardTTA(ref, np.zeros(16), likelihood="fancy")
+
+
+def test_confidence_weighted_gains_are_counted_in_reports():
+    """With `dispersion`, half-confidence reports weigh as much evidence as the perfect sensor's
+    events at the same cells (the margin means the same whatever the confidences)."""
+    ep, enc, samples = _missed_habitat_samples()
+    halves = [(c, 0.5 * k) for c, k in samples]
+    assert report_weight(np.array([0.0, 1.0, 2.0])) == 1.0 and report_weight(np.array([0.0, 0.5, 0.7])) == 0.6
+    eng = make_engine(enc, ep.query, mode="onboard")
+    p = np.random.default_rng(1).random(576)
+    idx, counts = sample_indices(samples, 24)
+    hidx, hcounts = sample_indices(halves, 24)
+    eng.dispersion = False
+    plain = eng.gain(p, hidx, hcounts)
+    eng.dispersion = True
+    assert eng.gain(p, hidx, hcounts) == pytest.approx(2 * plain) == pytest.approx(eng.gain(p, idx, counts))
+
+
+@pytest.mark.parametrize("likelihood", ["profile", "poisson"])
+def test_a_kept_map_that_no_longer_explains_the_samples_reverts_to_the_query(likelihood):
+    """After an accepted update, later samples the kept map explains worse than the query's (below
+    `revert_factor` times the margin) bring the query's map back; without it the kept map would stay."""
+    ep, enc, samples = _missed_habitat_samples()
+    prior = enc.score_map(ep.query).planner
+    for revert in (None, 1e9):
+        eng = make_engine(enc, ep.query, mode="onboard")
+        eng.likelihood, eng.revert_factor = likelihood, revert
+        assert eng.update(samples, 120) is not None
+        eng.min_gain = 1e9  # the next step cannot be accepted
+        again = eng.update(samples, 140)
+        if revert is None:
+            assert again is None and eng.history[-1].reason == "not_better" and eng.last_scores is not None
+        else:
+            assert eng.history[-1].reason == "reverted" and eng.last_scores is None
+            np.testing.assert_allclose(again, prior, atol=1e-6)
+
+
+def test_keep_better_needs_a_new_map_to_beat_the_kept_one():
+    ep, enc, samples = _missed_habitat_samples()
+    for keep_better in (False, True):
+        eng = make_engine(enc, ep.query, mode="onboard")
+        eng.keep_better = keep_better
+        assert eng.update(samples, 120) is not None
+        again = eng.update(samples, 120)  # the same step again: no better than the kept map
+        assert (again is None) == keep_better
+
+
+def test_a_noisy_detector_has_its_own_margin():
+    """Confidence-weighted counts (or a stated false-positive rate) use `noisy_min_gain`; the
+    perfect sensor's integer counts keep `min_gain`."""
+    ep, enc, samples = _missed_habitat_samples()
+    weighted = [(c, 0.7 * k) for c, k in samples]
+    for noisy in (None, 0.0):
+        eng = make_engine(enc, ep.query, mode="onboard")
+        eng.min_gain, eng.noisy_min_gain, eng.revert_factor = 1e9, noisy, None
+        assert eng.margin(np.array([0.0, 1.0])) == 1e9
+        assert eng.margin(np.array([0.0, 0.7])) == (1e9 if noisy is None else 0.0)
+        assert (eng.update(weighted, 120) is None) == (noisy is None)
+        assert eng.update(samples, 120) is None  # the perfect sensor's counts: the strict margin
+    stated = make_engine(enc, ep.query, mode="onboard", fp_per_step=0.02)  # a stated FP rate: noisy
+    assert stated.margin(np.array([1.0])) == NOISY_MIN_GAIN < ONBOARD_MIN_GAIN
+    assert make_engine(enc, ep.query, mode="onboard").margin(np.array([1.0])) == ONBOARD_MIN_GAIN
+
+
+def test_a_noisy_detector_takes_the_reference_step_only():
+    """The perfect sensor searches ONBOARD_SCALES; confidence-weighted counts only the 1x step."""
+    ep, enc, samples = _missed_habitat_samples()
+    eng = make_engine(enc, ep.query, mode="onboard")
+    assert eng.scales == ONBOARD_SCALES and eng.noisy_scales == (1.0,)
+    calls = []
+    real = tta_onboard.rescaled_scores
+    tta_onboard.rescaled_scores = lambda *a: calls.append(a[-1]) or real(*a)
+    try:
+        eng.update([(c, 0.7 * k) for c, k in samples], 120)
+        assert calls == [] and eng.history[-1].scale == 1.0
+        eng.update(samples, 120)
+        assert sorted(calls) == [t for t in ONBOARD_SCALES if t != 1.0]
+    finally:
+        tta_onboard.rescaled_scores = real

@@ -1,0 +1,86 @@
+"""Issue 13, round 2 tuning harness (tuning world seeds 101-104 only; never 2000/3000/4000).
+
+    python docs/data/tta/tuning_round2.py SPLIT SEED N ARM [recall=0.8 fp=0.02] [k=v ...]
+
+ARM `none` flies no TTA (cached per split/seed/detector; the paired baseline of every other arm);
+any other ARM is a label: the onboard engine is OnboardTTA(**k=v) built by make_engine's own
+code path (so the arm is exactly what `searchtta bench --tta` would fly with those keywords).
+Per-episode (found_frac, rmse_first, rmse_last) go to /tmp/t13/*.npy; the paired difference
+against `none` is printed.
+"""
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path("/tmp/t13")
+FORBIDDEN = {2000, 3000, 4000}
+
+
+def main() -> None:
+    split, seed, n, arm = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+    if seed in FORBIDDEN:
+        raise SystemExit(f"seed {seed} is a test seed")
+    params: dict = {}
+    for kv in sys.argv[5:]:
+        k, v = kv.split("=")
+        try:
+            params[k] = float(v)
+        except ValueError:
+            params[k] = v
+    recall, fp = float(params.pop("recall", 1.0)), float(params.pop("fp", 0.0))
+    import torch
+
+    torch.set_num_threads(1)
+    import onboard.vision.tta_onboard as TO
+    from onboard.bench import synth_suite
+    from onboard.bench.suites import BenchOptions
+
+    orig = TO.make_engine
+    engines: list = []
+
+    def me(encoder, query, mode="onboard", **kw):  # the arm's keywords reach OnboardTTA
+        eng = orig(encoder, query, mode=mode, **kw)
+        for k, v in params.items():
+            setattr(eng, k, tuple(float(t) for t in str(v).split(",")) if k == "scales" else v)
+        engines.append(eng)
+        return eng
+
+    TO.make_engine = me
+    extra = {"tta_mode": "onboard", "detector_recall": recall, "detector_fp_rate": fp}
+    opts = BenchOptions("synth", split, "is", 256, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
+    det = f"r{recall:g}_fp{fp:g}"
+    tag = f"{split}_{seed}_{n}_{det}_{arm}"
+    t = time.time()
+    res = []
+    for i in range(n):
+        m = synth_suite.run_synth_episode(synth_suite.SynthJob(i, f"{split}{i}", split), opts)
+        res.append((m.found_frac, m.rmse_first, m.rmse_last))
+    r = np.array(res, dtype=float)
+    OUT.mkdir(exist_ok=True)
+    np.save(OUT / f"{tag}.npy", r)
+    hist = [h for e in engines for h in getattr(e, "history", []) if h.reason != "no_detections"]
+    acc = [h for h in hist if h.accepted]
+    if hist:
+        sc = np.mean([h.scale for h in acc]) if acc and acc[0].scale is not None else float("nan")
+        print(f"  updates {len(hist)} accepted {len(acc) / len(hist):.2f} mean scale {sc:.2f}", flush=True)
+    line = f"{tag:60s} found {100 * np.nanmean(r[:, 0]):.2f} rmse_last {np.nanmean(r[:, 2]):.4f} wall {time.time() - t:.0f}s"
+    base = OUT / f"{split}_{seed}_{n}_{det}_none.npy"
+    if arm != "none" and base.exists():
+        b = np.load(base)
+        d = 100 * (r[:, 0] - b[:, 0])
+        dr = r[:, 2] - b[:, 2]
+        hw = 1.96 * d.std(ddof=1) / np.sqrt(n)
+        line += f"  d={d.mean():+.2f} +- {hw:.2f}  rmse_last_d={np.nanmean(dr):+.4f} +- {1.96 * np.nanstd(dr, ddof=1) / np.sqrt(n):.4f}"
+    print(line, flush=True)
+    with open(OUT / "log.txt", "a") as f:
+        f.write(line + "  " + " ".join(sys.argv[5:]) + "\n")
+
+
+if __name__ == "__main__":
+    main()
