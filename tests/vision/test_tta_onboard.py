@@ -330,3 +330,21 @@ def test_a_noisy_detector_takes_the_reference_step_only():
         assert sorted(calls) == [t for t in ONBOARD_SCALES if t != 1.0]
     finally:
         tta_onboard.rescaled_scores = real
+
+
+def test_a_rescaled_step_at_bf16_matches_the_engines_own_map(encoder):
+    """The bf16 map (only the weights' change in bf16) of a rescaled step: at scale 1 the step's
+    own map, at 2x the same as fp32's 2x map to bf16 rounding."""
+    samples = [((0, 0), 0), ((0, 1), 0), ((1, 1), 2), ((0, 1), 0), ((2, 3), 0)]
+    maps = {}
+    for precision in ("fp32", "bf16"):
+        eng = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=3000, regions=REGIONS, precision=precision)
+        eng.update(samples, 100)
+        own = eng.last_scores.probabilities
+        steps = [p.detach() - b for p, b in zip(eng.params, eng._base, strict=True)]
+        np.testing.assert_allclose(rescaled_scores(eng, steps, 1.0).probabilities, own, atol=1e-6)
+        maps[precision] = rescaled_scores(eng, steps, 2.0).probabilities
+        maps[precision + "_moved"] = float(np.abs(maps[precision] - own).max())
+    rounding = np.abs(maps["fp32"] - maps["bf16"]).max()
+    assert rounding < 0.05 and maps["bf16_moved"] > 3 * rounding  # the 2x step is not the 1x map
+    assert maps["bf16_moved"] == pytest.approx(maps["fp32_moved"], rel=0.2)
