@@ -85,9 +85,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--tta-mode",
         default=DEFAULT_TTA_MODE,
         choices=TTA_MODES,
-        help="onboard (default): the reference step on scope mlp, kept only if it explains the detections "
-        "better by 1 nat; reference: the paper's procedure (one Adam step from the base weights, scope "
-        "full); habitat: one logit offset per habitat cluster (docs/tta.md)",
+        help="onboard (default): the reference step on scope mlp at 0.5/1/2x its length, kept only if it "
+        "explains the detections better by 1.5 nats (0.5 with a noisy detector), back to the query's map "
+        "when a kept one stops explaining them; reference: the paper's procedure (one Adam step from the "
+        "base weights, scope full); habitat: one logit offset per habitat cluster (docs/tta.md)",
     )
     p.add_argument(
         "--tta-scope",

@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # the model side is imported lazily (torch, onnxruntime)
     from onboard.runtime.tta_scheduler import MapUpdate, UpdateResult
     from onboard.vision.bundle import ModelBundle
     from onboard.vision.encoder_protocol import TorchHeadEncoder
-    from onboard.vision.tta_onboard import HabitatTTA, OnboardTTA
+    from onboard.vision.tta_onboard import UpdateRecord
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 COMPACT_BUNDLE = ASSETS / "compact"
@@ -254,15 +254,22 @@ def build_tta(
         precision=profile.tta.precision,
     )
 
-    from onboard.runtime.tta_scheduler import Rejected
+    from onboard.runtime.tta_scheduler import Rejected, Reverted
 
     def update(samples: list[Sample], step: int) -> UpdateResult:
         torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
         new_map = engine.update(samples, step)
+        history: list[UpdateRecord] | None = getattr(engine, "history", None)  # onboard, habitat
+        last = history[-1] if history else None
+        gain: dict[str, float | None] = {
+            "gain_nats": None if last is None or last.gain is None else round(last.gain, 3)
+        }
         if new_map is None:  # the onboard mode rejected it: say why in the event log
             # only the onboard and habitat engines reject (TTAEngine.update always returns a map)
-            last = cast("OnboardTTA | HabitatTTA", engine).history[-1]
-            return Rejected(last.reason, {"gain_nats": None if last.gain is None else round(last.gain, 3)})
+            assert last is not None
+            return Rejected(last.reason, gain)
+        if last is not None and last.reason == "reverted":  # back to the query's map: say so
+            return Reverted(new_map, gain)
         return new_map
 
     return update

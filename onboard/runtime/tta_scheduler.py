@@ -39,7 +39,16 @@ class Rejected:
     detail: dict[str, float | None] = field(default_factory=dict)
 
 
-UpdateResult: TypeAlias = np.ndarray | Rejected | None  # None: rejected, no reason
+@dataclass(frozen=True)
+class Reverted:
+    """What an update returns when its engine went back to the query's own map (the onboard mode:
+    the map kept earlier stopped explaining the samples): applied like any map, logged as such."""
+
+    planner_map: np.ndarray
+    detail: dict[str, float | None] = field(default_factory=dict)
+
+
+UpdateResult: TypeAlias = np.ndarray | Rejected | Reverted | None  # None: rejected, no reason
 MapUpdate = Callable[[list[Sample], int], UpdateResult]
 Log = Callable[..., None]
 
@@ -60,6 +69,7 @@ class TTAStats:
     completed: int = 0
     applied: int = 0
     rejected: int = 0  # the onboard mode kept the last map (no better explanation of the data)
+    reverted: int = 0  # the onboard mode went back to the query's map (counted in applied too)
     fallbacks: int = 0
     fallback_reasons: dict[str, int] = field(default_factory=dict)
     deferred: int = 0
@@ -74,6 +84,7 @@ class TTAStats:
         self.fallback_reasons = dict(saved["tta_fallback_reasons"])
         self.deferred = int(saved["tta_deferred"])
         self.rejected = int(saved.get("tta_rejected", 0))
+        self.reverted = int(saved.get("tta_reverted", 0))
         self.latencies_s = [float(x) for x in saved["latencies_s"]]
         self.completed = len(self.latencies_s)
         self.staleness_steps = [int(x) for x in saved.get("staleness_steps", [])]
@@ -84,6 +95,7 @@ class TTAStats:
             "tta_submitted": self.submitted,
             "tta_updates_applied": self.applied,
             "tta_rejected": self.rejected,
+            "tta_reverted": self.reverted,
             "tta_fallbacks": self.fallbacks,
             "tta_fallback_reasons": dict(self.fallback_reasons),
             "tta_deferred": self.deferred,
@@ -249,6 +261,10 @@ class TTAScheduler:
                 **why.detail,
             )
             return
+        if isinstance(result, Reverted):
+            self.stats.reverted += 1
+            self.log("tta_reverted", job=job.id, step=job.step, **result.detail)
+            result = result.planner_map
         problem = planner_map_problem(result, self.n)
         if problem is not None:
             self._fallback(job, "guard", latency, problem)

@@ -86,3 +86,35 @@ def test_raw_queries_go_through_the_query_encoder_bundle(tmp_path, monkeypatch):
         parse_mission(
             {"area": area, "query": {"embedding": "call.wav", "encoder": "clap"}}, "m.yaml", tmp_path
         )
+
+
+def test_build_tta_tells_accepted_rejected_and_reverted_updates_apart(monkeypatch):
+    import onboard.vision.tta_onboard as tta_onboard
+    from onboard.device_profile import load_profile
+    from onboard.runtime.assemble import build_tta
+    from onboard.runtime.tta_scheduler import Rejected, Reverted
+    from onboard.vision.tta_onboard import UpdateRecord
+
+    new_map = np.full((24, 24), 0.3)
+
+    class Engine:  # what OnboardTTA hands back, one update per record
+        def __init__(self):
+            self.history: list[UpdateRecord] = []
+            self.plan = [
+                (UpdateRecord(1, True, "accepted", 2.5), new_map),
+                (UpdateRecord(2, False, "not_better", 0.2), None),
+                (UpdateRecord(3, True, "reverted", 0.4), new_map),
+            ]
+
+        def update(self, samples, step):
+            record, result = self.plan.pop(0)
+            self.history.append(record)
+            return result
+
+    monkeypatch.setattr(tta_onboard, "make_engine", lambda *a, **k: Engine())
+    update = build_tta(None, np.zeros(4), load_profile("x86-cpu-2"))  # type: ignore[arg-type]
+    accepted, rejected, reverted = (update([], s) for s in (1, 2, 3))
+    assert accepted is new_map
+    assert rejected == Rejected("not_better", {"gain_nats": 0.2})
+    assert isinstance(reverted, Reverted) and reverted.planner_map is new_map
+    assert reverted.detail == {"gain_nats": 0.4}

@@ -231,6 +231,7 @@ def test_stats_survive_a_checkpoint_round_trip():
         submitted=9,
         applied=5,
         rejected=2,
+        reverted=1,
         fallbacks=2,
         fallback_reasons={"deadline": 1, "guard": 1},
         deferred=3,
@@ -257,3 +258,23 @@ def test_a_rejection_logs_its_reason_and_figures():
 
     event, stats = asyncio.run(main())
     assert event["reason"] == "not_better" and event["gain_nats"] == 0.2 and stats.rejected == 1
+
+
+def test_a_revert_is_logged_and_its_map_applied():
+    from onboard.runtime.tta_scheduler import Reverted
+
+    query_map = np.random.default_rng(0).uniform(0.05, 0.95, size=(24, 24))
+
+    async def main():
+        log = Log()
+        s = TTAScheduler(Worker(result=Reverted(query_map, {"gain_nats": 0.4})), 20, 5.0, log)
+        s.on_step(1, samples(1), True)
+        await _until(lambda: "tta_completed" in log.kinds(), "the reverted map")
+        applied = s.take_new_map(2)
+        await s.close()
+        return log, s.stats, applied
+
+    log, stats, applied = asyncio.run(main())
+    event = [f for k, f in log.events if k == "tta_reverted"][0]
+    assert event["gain_nats"] == 0.4 and stats.reverted == 1 and stats.rejected == 0
+    assert applied is not None and np.array_equal(applied, query_map)
