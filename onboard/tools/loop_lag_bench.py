@@ -3,7 +3,7 @@
     python -m onboard.tools.loop_lag_bench [--bundle DIR] [--runs 3] [--json F]
 
 Flies the same short `searchtta run` (SynthAVS out-of-domain episode, 40 steps at 20x, the
-fast `mlp` scope every 8 steps) `--runs` times with TTA and as many times without, interleaved,
+fast `mlp` scope every 8 steps, `--tta-mode` the runtime's default unless told) `--runs` times with TTA and as many times without, interleaved,
 and between them a bare asyncio probe (the same 5 ms sleep as the mission's monitor, in a fresh
 process that does nothing else) for as long as one mission flies. Each mission is a fresh
 process, as on the vehicle. Reported per arm: the loop lag's maximum over the whole flight, its
@@ -63,7 +63,9 @@ KEYS = (
     "loop_cpu_max_ms",
     "loop_lag_samples",
     "loop_lag_tta_samples",
+    "tta_submitted",
     "tta_updates_applied",
+    "tta_latency_mean_s",
 )
 
 
@@ -81,10 +83,10 @@ def build_bundle(out: Path) -> Path:
     return out
 
 
-def fly(bundle: Path, work: Path, tta: bool) -> dict[str, Any]:
+def fly(bundle: Path, work: Path, tta: bool, mode: str = "onboard") -> dict[str, Any]:
     work.mkdir(parents=True, exist_ok=True)
     (work / "profile.yaml").write_text(PROFILE)
-    tta_keys = "{mode: reference, period_steps: 8}" if tta else "{enabled: false}"
+    tta_keys = f"{{mode: {mode}, period_steps: 8}}" if tta else "{enabled: false}"
     (work / "mission.yaml").write_text(
         f"name: loop-lag\nscenario: {{synthavs: {{split: out, index: 3}}}}\n"
         f"model: {{bundle: {bundle}}}\nprofile: {work / 'profile.yaml'}\nbudget: 40\n"
@@ -113,6 +115,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--arms", default="tta,no-tta,bare", help="comma-separated, of tta, no-tta, bare (default all three)"
     )
+    ap.add_argument(
+        "--tta-mode",
+        default="onboard",
+        choices=("onboard", "reference", "habitat"),
+        help="the missions' tta.mode (default onboard, the runtime's default)",
+    )
     ap.add_argument("--keep", type=Path, help="keep each mission's run folder under this folder")
     ap.add_argument("--json", type=Path, help="write every run's figures here")
     args = ap.parse_args(argv)
@@ -134,8 +142,11 @@ def main(argv: list[str] | None = None) -> int:
                         row = bare(seconds)
                     else:
                         work = (args.keep or Path(tmp)) / f"{arm}{i}"
-                        row = fly(bundle, work, tta=arm == "tta")
-                runs.append({"arm": arm, "run": i, **{k: row.get(k) for k in (*KEYS, "wall_s")}})
+                        row = fly(bundle, work, tta=arm == "tta", mode=args.tta_mode)
+                mode = args.tta_mode if arm == "tta" else None
+                runs.append(
+                    {"arm": arm, "run": i, "tta_mode": mode, **{k: row.get(k) for k in (*KEYS, "wall_s")}}
+                )
     table = Table(title="loop lag (each row one fresh process)")
     cols = (
         "arm",
@@ -149,11 +160,11 @@ def main(argv: list[str] | None = None) -> int:
     for col in cols:
         table.add_column(col, overflow="fold")
     table.add_column("samples (TTA)")
-    table.add_column("TTA applied")
+    table.add_column("TTA applied / run")
     for r in runs:
         cells = [str(r.get(c, "")) for c in ("arm", "run", *KEYS[:5])]
         cells.append(f"{r.get('loop_lag_samples')} ({r.get('loop_lag_tta_samples', '-')})")
-        cells.append(str(r.get("tta_updates_applied", "-")))
+        cells.append(f"{r.get('tta_updates_applied', '-')} / {r.get('tta_submitted', '-')}")
         table.add_row(*(c.replace("None", "-") for c in cells))
     Console().print(table)
     if args.json is not None:
