@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Issue 13's rows on test world seed 4000 (never used for tuning): IS, 1,000 paired episodes each.
+#   bash docs/data/tta/seed4000/run.sh    (files land beside this script)
+set -euo pipefail
+d=$(dirname "$0")
+run() { local name=$1; shift; [ -f "$d/$name.json" ] || searchtta bench --quiet --suite synth --planner is --episodes 1000 --seed 4000 --tta --baseline no-tta "$@" --json "$d/$name.json"; }
+det=(--detector-recall 0.8 --detector-fp-rate 0.02)
+run out256 --split out --budget 256
+run in256 --split in --budget 256
+run det_out256 --split out --budget 256 "${det[@]}"
+run out384 --split out --budget 384
+run in384 --split in --budget 384
+run det_out384 --split out --budget 384 "${det[@]}"
+python docs/data/tta/results_table.py "$d"/{out,in,det_out}256.json "$d"/{out,in,det_out}384.json
