@@ -1,0 +1,88 @@
+"""Issue 12's planner table from `searchtta bench --json` files (each F.json has its F.csv).
+
+    python docs/data/planners/table.py docs/data/planners/seed4000/*.json [--md OUT.md]
+
+Rows are grouped by suite, split and budget; within a group every arm is paired with the IS
+no-TTA run of the same group on the episodes both flew (by episode index) and the difference
+in found % gets a 95 % interval (onboard.bench.paired.mean_ci). For avs-gt the path-free bound
+(top B+1 cells of the GT map, no path) and the share of the IS-to-bound gap closed are added.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from onboard.bench.paired import mean_ci
+
+ORDER = ["lawnmower", "is", "greedy", "lookahead", "rl"]
+
+
+def load(path: Path) -> tuple[dict, dict[int, dict]]:
+    summary = json.loads(path.read_text())
+    rows = {int(r["index"]): r for r in csv.DictReader(path.with_suffix(".csv").open())}
+    return summary, rows
+
+
+def arm_name(s: dict) -> str:
+    return s["planner"] + (f" + TTA {s.get('tta_mode')}" if s.get("tta") else "")
+
+
+def fmt_ci(ci: dict) -> str:
+    if ci["mean"] is None:
+        return "-"
+    return f"{ci['mean']:+.2f} [{ci['ci_low']:+.2f}, {ci['ci_high']:+.2f}]"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("json", nargs="+", type=Path)
+    ap.add_argument("--md", type=Path)
+    args = ap.parse_args()
+    groups: dict[tuple, list[tuple[dict, dict[int, dict]]]] = {}
+    for p in args.json:
+        s, rows = load(p)
+        groups.setdefault((s["suite"], s["split"], s["budget"]), []).append((s, rows))
+    lines = [
+        "| suite | split | B | planner | episodes | found % | vs IS, paired [95 % CI] | bottom 5 % | explored % | "
+        "path-free bound | gap closed |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for (suite, split, budget), runs in sorted(groups.items()):
+        base = next((r for s, r in runs if s["planner"] == "is" and not s.get("tta")), None)
+        runs.sort(key=lambda sr: (ORDER.index(sr[0]["planner"]), bool(sr[0].get("tta"))))
+        for s, rows in runs:
+            found = {i: 100.0 * float(r["found_frac"]) for i, r in rows.items()}
+            mean = float(np.mean(list(found.values())))
+            paired = "-"
+            bound, gap = "-", "-"
+            if base is not None and not (s["planner"] == "is" and not s.get("tta")):
+                common = sorted(set(found) & set(base))
+                ci = mean_ci([found[i] - 100.0 * float(base[i]["found_frac"]) for i in common])
+                paired = fmt_ci(ci) + (f" (n={len(common)})" if len(common) != len(found) else "")
+            bounds = [float(r["bound_frac"]) for r in rows.values() if r.get("bound_frac")]
+            if bounds:
+                b = 100.0 * float(np.mean(bounds))
+                bound = f"{b:.2f}"
+                if base is not None and s["planner"] != "is":
+                    common = sorted(set(found) & set(base))
+                    is_mean = float(np.mean([100.0 * float(base[i]["found_frac"]) for i in common]))
+                    me = float(np.mean([found[i] for i in common]))
+                    b_common = 100.0 * float(np.mean([float(rows[i]["bound_frac"]) for i in common]))
+                    gap = f"{100.0 * (me - is_mean) / (b_common - is_mean):.0f} %"
+            lines.append(
+                f"| {suite} | {split} | {budget} | {arm_name(s)} | {len(found)} | {mean:.2f} | {paired} | "
+                f"{s['found_pct_bot5']:.2f} | {s['explored_pct']:.2f} | {bound} | {gap} |"
+            )
+    text = "\n".join(lines)
+    print(text)
+    if args.md is not None:
+        args.md.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
