@@ -6,6 +6,7 @@ import argparse
 import csv
 import json
 import math
+import multiprocessing
 import os
 import time
 from collections.abc import Sequence
@@ -198,7 +199,13 @@ def run_bench(
                 progress.advance(task)
         else:
             chunk = max(1, len(eps) // (workers * 16))
-            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(opts,)) as pool:
+            # forkserver, not fork: a forked child of a process with threads (Ray's, torch's,
+            # onnxruntime's) can inherit a held lock or half-updated heap and crash (a segfault in
+            # a worker's garbage collection was seen with Ray initialised in the parent)
+            ctx = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(
+                workers, mp_context=ctx, initializer=_init_worker, initargs=(opts,)
+            ) as pool:
                 for i, m in pool.map(_work, eps, chunksize=chunk):
                     results[i] = m
                     progress.advance(task)

@@ -15,6 +15,7 @@ import argparse
 import itertools
 import json
 import math
+import multiprocessing
 import os
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -144,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{configs[0]}: {lat}")
         return 0
     jobs = [(args.split, i, args.seed, args.budget, configs) for i in range(args.episodes)]
-    with ProcessPoolExecutor(args.workers) as pool:
+    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
         found = np.array(list(pool.map(_episode, jobs, chunksize=max(1, len(jobs) // (4 * args.workers)))))
     base = found[:, 0]
     rows = []
