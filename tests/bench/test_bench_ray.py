@@ -70,7 +70,12 @@ def _assert_no_ray_left(before: set[int]) -> None:
 
 @pytest.fixture
 def no_leftovers():
-    """Ray is down after the test and none of its processes survive."""
+    """Ray is down after the test and none of its processes survive. The local process pool's
+    forkserver (and multiprocessing's resource tracker) serve every bench of this process until it
+    exits, so they are started before the snapshot: they are not Ray's."""
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
     before = _descendants()
     try:
         yield
