@@ -38,19 +38,14 @@ PROFILE = (
 
 BARE_PROBE = textwrap.dedent(
     """
-    import asyncio, json, sys, time
-    from onboard.periods import LAG_INTERVAL_S as I
+    import asyncio, json, sys
+    from onboard.runtime.lag import LoopLagMonitor
     async def main(seconds):
-        worst, n, off = 0.0, 0, 0
-        end = time.perf_counter() + seconds
-        while time.perf_counter() < end:
-            t0, p0 = time.perf_counter(), time.process_time()
-            await asyncio.sleep(I)
-            lag = max(0.0, time.perf_counter() - t0 - I)
-            worst, n = max(worst, lag), n + 1
-            off += lag > 0.020 and time.process_time() - p0 < 0.2 * lag
-        print(json.dumps({"loop_lag_max_ms": round(1000 * worst, 3), "loop_lag_samples": n,
-                          "loop_lag_off_cpu_stalls": off}))
+        monitor = LoopLagMonitor()  # the mission's own monitor, with nothing else on the loop
+        task = asyncio.create_task(monitor.run())
+        await asyncio.sleep(seconds)
+        task.cancel()
+        print(json.dumps(monitor.report()))
     asyncio.run(main(float(sys.argv[1])))
     """
 )
@@ -102,8 +97,10 @@ def bare(seconds: float) -> dict[str, Any]:
     done = subprocess.run(
         [sys.executable, "-c", BARE_PROBE, str(seconds)], check=True, capture_output=True, text=True
     )
-    result: dict[str, Any] = json.loads(done.stdout)
-    return result
+    report: dict[str, Any] = json.loads(done.stdout)
+    # no TTA runs there, and the loop-CPU maximum is a mission figure: the probe's own row shows
+    # the lag, its samples and the off-CPU stalls
+    return {k: report[k] for k in ("loop_lag_max_ms", "loop_lag_samples", "loop_lag_off_cpu_stalls")}
 
 
 def main(argv: list[str] | None = None) -> int:
