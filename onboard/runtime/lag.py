@@ -23,10 +23,21 @@ Two more figures answer "did the TTA update hold the loop off?" (issue 16):
   that does nothing else (`python -m onboard.tools.loop_lag_bench`, docs/profiles.md).
 - `loop_lag_tta_on_cpu_max_ms`: the TTA-window maximum without the off-CPU stalls - how long our
   own threads (the loop, or the worker holding the GIL) held the loop off while an update ran.
+
+What held the loop, when it is held (to find a blocker rather than guess at it):
+- `gc_max_ms` / `gc_loop_max_ms`: the longest garbage collection during the flight, in any
+  thread / in the loop thread (the collector holds the GIL, so either stops the loop), timed
+  through `gc.callbacks`;
+- `loop_blocked_stacks`: for the worst stretches in which the loop did not wake on time, the loop
+  thread's innermost Python frames, read by a watchdog thread (`BlockerWatchdog`) while it was
+  still late - the code that kept it. A C call that holds the GIL shows the frame that called it.
 """
 
 from __future__ import annotations
 
+import gc
+import sys
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -37,6 +48,92 @@ from onboard.periods import LAG_INTERVAL_S as INTERVAL_S
 WORST_KEPT = 5
 OFF_CPU_STALL_S = 0.020  # a stall worth classifying
 OFF_CPU_FRACTION = 0.2  # process CPU below this share of the lateness: the process was not running
+WATCH_PERIOD_S = 0.010  # how often the watchdog looks whether the loop is late
+WATCH_LATE_S = 0.030  # late by more than this: record what the loop thread is running
+STACK_FRAMES = 4  # innermost frames kept per blocked stretch
+
+
+class GcTimer:
+    """Times every garbage collection while installed (`gc.callbacks`), per thread."""
+
+    def __init__(self) -> None:
+        self.max_s = 0.0
+        self.loop_max_s = 0.0
+        self.count = 0
+        self._t0: dict[int, float] = {}
+        self._loop_thread = threading.get_ident()
+
+    def __call__(self, phase: str, info: dict[str, int]) -> None:
+        tid = threading.get_ident()
+        if phase == "start":
+            self._t0[tid] = time.perf_counter()
+            return
+        t0 = self._t0.pop(tid, None)
+        if t0 is None:
+            return
+        dt = time.perf_counter() - t0
+        self.count += 1
+        self.max_s = max(self.max_s, dt)
+        if tid == self._loop_thread:
+            self.loop_max_s = max(self.loop_max_s, dt)
+
+    def install(self) -> None:
+        self._loop_thread = threading.get_ident()
+        if self not in gc.callbacks:
+            gc.callbacks.append(self)
+
+    def remove(self) -> None:
+        if self in gc.callbacks:
+            gc.callbacks.remove(self)
+
+
+class BlockerWatchdog:
+    """A daemon thread that, while the loop is late to wake, records the loop thread's stack.
+
+    The monitor tells it when the loop is due (`due`); every WATCH_PERIOD_S it checks, and when
+    the loop is more than WATCH_LATE_S overdue it keeps the loop thread's innermost frames
+    (the stretch's worst lateness seen and the stack at that moment), the WORST_KEPT worst.
+    """
+
+    def __init__(self) -> None:
+        self.due = float("inf")
+        self.blocked: list[tuple[float, str]] = []
+        self._loop_thread = threading.get_ident()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._loop_thread = threading.get_ident()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._watch, name="loop-watchdog", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+            self._thread = None
+
+    def _watch(self) -> None:
+        current: tuple[float, str] | None = None
+        while not self._stop.wait(WATCH_PERIOD_S):
+            late = time.perf_counter() - self.due
+            if late > WATCH_LATE_S:
+                frame = sys._current_frames().get(self._loop_thread)
+                current = (late, _innermost(frame))
+            elif current is not None:
+                self.blocked = sorted([*self.blocked, current], reverse=True)[:WORST_KEPT]
+                current = None
+
+
+def _innermost(frame: Any) -> str:
+    parts: list[str] = []
+    while frame is not None and len(parts) < STACK_FRAMES:
+        code = frame.f_code
+        where = "/".join(code.co_filename.split("/")[-2:])
+        parts.append(f"{where}:{frame.f_lineno} {code.co_name}")
+        frame = frame.f_back
+    return " < ".join(parts)
 
 
 class LoopLagMonitor:
@@ -54,11 +151,23 @@ class LoopLagMonitor:
         self._sum = 0.0
         self._clock = RealClock()
         self.worst: list[tuple[float, float, float, float]] = []  # lag, wall, loop cpu, process cpu
+        self.gc = GcTimer()
+        self.watchdog = BlockerWatchdog()
 
     async def run(self) -> None:
+        self.gc.install()
+        self.watchdog.start()
+        try:
+            await self._measure()
+        finally:
+            self.watchdog.stop()
+            self.gc.remove()
+
+    async def _measure(self) -> None:
         while True:
             busy_start = self.busy is not None and self.busy()
             t0, c0, p0 = time.perf_counter(), time.thread_time(), time.process_time()
+            self.watchdog.due = t0 + self.interval_s
             await self._clock.sleep(self.interval_s)
             lag = max(0.0, time.perf_counter() - t0 - self.interval_s)
             loop_cpu = time.thread_time() - c0
@@ -94,6 +203,12 @@ class LoopLagMonitor:
             "loop_lag_tta_on_cpu_max_ms": round(1000.0 * self.max_lag_tta_on_cpu_s, 3),
             "loop_lag_tta_samples": self.samples_tta,
             "loop_lag_off_cpu_stalls": self.off_cpu_stalls,
+            "gc_max_ms": round(1000.0 * self.gc.max_s, 3),
+            "gc_loop_max_ms": round(1000.0 * self.gc.loop_max_s, 3),
+            "gc_collections": self.gc.count,
+            "loop_blocked_stacks": [
+                {"late_ms": round(1000 * late, 1), "stack": stack} for late, stack in self.watchdog.blocked
+            ],
             "loop_lag_worst": [
                 {
                     "ms": round(1000 * lag, 3),

@@ -7,6 +7,7 @@ depends on how fast or loaded the machine is.
 from __future__ import annotations
 
 import asyncio
+import gc
 import time
 
 from onboard.runtime.lag import LoopLagMonitor
@@ -84,3 +85,37 @@ def test_without_a_busy_probe_no_interval_counts_as_a_tta_window():
     report = asyncio.run(scenario())
     assert report["loop_lag_samples"] > 0
     assert report["loop_lag_tta_samples"] == 0 and report["loop_lag_tta_max_ms"] == 0.0
+
+
+def _hold_the_loop_here(seconds: float) -> None:
+    _burn_cpu(seconds)
+
+
+def test_what_held_the_loop_is_named_garbage_collections_are_timed():
+    monitor = LoopLagMonitor()
+    garbage = []
+
+    async def scenario() -> dict:
+        task = asyncio.create_task(monitor.run())
+        await asyncio.sleep(0.03)
+        _hold_the_loop_here(0.120)  # Python code on the loop: the watchdog reads its frame
+        await asyncio.sleep(0.03)
+        for _ in range(200_000):  # cyclic garbage, collected in the loop thread
+            a: list = []
+            a.append(a)
+            garbage.append(a)
+        garbage.clear()
+        gc.collect()
+        await asyncio.sleep(0.03)
+        task.cancel()
+        return monitor.report()
+
+    report = asyncio.run(scenario())
+    assert report["loop_blocked_stacks"], report
+    worst = report["loop_blocked_stacks"][0]
+    assert worst["late_ms"] >= 30.0
+    assert "_hold_the_loop_here" in worst["stack"] or "_burn_cpu" in worst["stack"]
+    assert report["gc_collections"] >= 1
+    assert report["gc_loop_max_ms"] > 0.0 and report["gc_max_ms"] >= report["gc_loop_max_ms"]
+    assert monitor.gc not in gc.callbacks  # removed when the monitor stops
+    assert monitor.watchdog._thread is None

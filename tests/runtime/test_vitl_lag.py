@@ -64,7 +64,12 @@ def test_vitl_mission_loop_lag_while_mlp_scope_tta_runs(tmp_path, vitl_bundle):
     assert summary["tta"] is True and summary["tta_updates_applied"] >= 2  # TTA ran during the loop
     assert summary["loop_lag_samples"] > 50
     assert summary["loop_lag_tta_samples"] >= 10  # the monitor saw the updates' windows
-    assert summary["loop_cpu_max_ms"] < LAG_BOUND_MS  # what the loop itself blocks per interval
+    diagnosis = {
+        k: summary.get(k)
+        for k in ("gc_max_ms", "gc_loop_max_ms", "gc_collections", "loop_blocked_stacks", "loop_lag_worst")
+    }
+    print("what held the loop:", json.dumps(diagnosis, indent=1))
+    assert summary["loop_cpu_max_ms"] < LAG_BOUND_MS, diagnosis  # what the loop itself blocks per interval
     # The wall-clock lag also counts the worker's GIL turns and other processes' time slices: it is
     # a benchmark figure (the summary's loop_lag_max_ms, reported in docs/profiles.md and the issue
     # note), not a unit-test bound - a clean-clone CI run at load ~1 measured 62.8 ms once where

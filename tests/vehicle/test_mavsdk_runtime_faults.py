@@ -201,8 +201,9 @@ def test_refused_takeoff_ground_reaction_is_disarm_not_rtl(refused_takeoff):
     f, summary, _ = refused_takeoff
     kinds = f.kinds()
     assert "rtl_not_delivered" not in kinds and "command_failed" not in kinds
-    takeoff_t = max(t for t, cmd, _ in f.sitl.commands() if cmd == mav.MAV_CMD_NAV_TAKEOFF)
-    assert commands_after(f.sitl, takeoff_t) == [ARM]  # the disarm, nothing else
+    cmds = [cmd for _, cmd, _ in f.sitl.commands()]  # in the order the vehicle answered them
+    last_takeoff = max(i for i, cmd in enumerate(cmds) if cmd == mav.MAV_CMD_NAV_TAKEOFF)
+    assert [c for c in cmds[last_takeoff + 1 :] if c in FLIGHT_COMMANDS] == [ARM]  # the disarm, nothing else
     assert not f.sitl.state().armed
 
 

@@ -14,6 +14,7 @@ import random
 import socket
 import struct
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass
 
@@ -189,7 +190,9 @@ class SitlLink:
             result = self.model.reposition(p, msg.frame, msg.x, msg.y, msg.z)
         else:
             result = self.model.handle_command(cmd, p, wall_now)
-        self.commands.append((wall_now, cmd, result))
+        # the moment it was answered, not the tick's start: one drain can hold a command and the
+        # companion's reply to its ack (the order of the record is the order on the wire)
+        self.commands.append((time.monotonic(), cmd, result))
         self.send(
             mav.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         )
