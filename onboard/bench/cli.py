@@ -8,6 +8,7 @@ import json
 import math
 import multiprocessing
 import os
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -20,6 +21,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from onboard.bench.journal import Journal, JournaledResults
 from onboard.bench.suites import DEFAULT_SCOPE, SUITES, BenchOptions, episodes, run_one, validate
 from onboard.core.metrics import BENCH_FIGURES, EpisodeMetrics, aggregate
 from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
@@ -133,6 +135,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--last-k", type=int, default=1, help="blocks adapted by --tta-scope last-k (default 1)")
     p.add_argument("--data", default=None, help="AVS-Bench folder (default: shared/data/avs-bench)")
     p.add_argument("--json", default=None, metavar="PATH", help="write results as JSON (+ per-episode CSV)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run of the same command: with --json, every finished episode "
+        "is journaled beside PATH; --resume flies only the rest (same figures as one run)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -160,7 +168,11 @@ def run_bench(
     quiet: bool = False,
     backend: str = "local",
     address: str | None = None,
+    json_path: Path | None = None,
+    resume: bool = False,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Fly the episodes; with `json_path`, each finished one is journaled beside it
+    (onboard/bench/journal.py) and `resume` flies only those the journal does not hold."""
     if backend not in ("local", "ray"):
         raise UserError(f"--backend must be local or ray, got {backend!r}")
     if address is not None and backend != "ray":
@@ -175,8 +187,22 @@ def run_bench(
     workers = workers or os.cpu_count() or 1
     if workers <= 0:
         raise UserError(f"--workers must be positive, got {workers}")
-    t0 = time.perf_counter()
+    if resume and json_path is None:
+        raise UserError("--resume continues the run journaled beside --json PATH: give --json")
     results: dict[int, EpisodeMetrics] = {}
+    journal = None if json_path is None else Journal(json_path, asdict(opts))
+    if journal is not None:
+        if journal.exists() and not resume:
+            raise UserError(
+                f"{journal.path} holds episodes of an interrupted run with these options: "
+                "--resume continues it (or delete the file to start over)"
+            )
+        wanted = {ep.index for ep in eps}
+        done = {i: m for i, m in journal.load().items() if i in wanted}
+        journal.open(fresh=not resume)
+        results = JournaledResults(journal, done)
+    todo = [ep for ep in eps if ep.index not in results]
+    t0 = time.perf_counter()
     progress = Progress(
         TextColumn(f"{opts.suite}/{opts.split} {opts.planner} B={opts.budget}"),
         BarColumn(),
@@ -186,19 +212,21 @@ def run_bench(
         transient=True,
     )
     with progress:
-        task = progress.add_task("bench", total=len(eps))
-        if backend == "ray":
+        task = progress.add_task("bench", total=len(eps), completed=len(eps) - len(todo))
+        if not todo:
+            pass  # every episode is in the journal
+        elif backend == "ray":
             from onboard.bench.ray_backend import run_ray
 
-            workers = run_ray(opts, eps, requested, address, results, lambda n: progress.advance(task, n))
+            workers = run_ray(opts, todo, requested, address, results, lambda n: progress.advance(task, n))
         elif workers == 1:
             _init_worker(opts)
-            for ep in eps:
+            for ep in todo:
                 i, m = _work(ep)
                 results[i] = m
                 progress.advance(task)
         else:
-            chunk = max(1, len(eps) // (workers * 16))
+            chunk = max(1, len(todo) // (workers * 16))
             # forkserver, not fork: a forked child of a process with threads (Ray's, torch's,
             # onnxruntime's) can inherit a held lock or half-updated heap and crash (a segfault in
             # a worker's garbage collection was seen with Ray initialised in the parent)
@@ -206,10 +234,12 @@ def run_bench(
             with ProcessPoolExecutor(
                 workers, mp_context=ctx, initializer=_init_worker, initargs=(opts,)
             ) as pool:
-                for i, m in pool.map(_work, eps, chunksize=chunk):
+                for i, m in pool.map(_work, todo, chunksize=chunk):
                     results[i] = m
                     progress.advance(task)
     wall = time.perf_counter() - t0
+    if journal is not None:
+        journal.close()
     ordered = [results[ep.index] for ep in eps]
     summary: dict[str, Any] = {
         "suite": opts.suite,
@@ -218,7 +248,8 @@ def run_bench(
         "budget": opts.budget,
         "tta": opts.tta,
         **aggregate(ordered),
-        "wall_s": round(wall, 3),
+        "wall_s": round(wall, 3),  # this run's; resumed episodes were flown by an earlier one
+        "resumed_episodes": len(eps) - len(todo),
         "workers": workers,
         "seed": opts.seed,
         "sensor_border": opts.sensor_border,
@@ -265,7 +296,20 @@ def run(args: argparse.Namespace) -> int:
             "detector_fp_rate": args.detector_fp_rate,
         },
     )
-    summary, rows = run_bench(opts, args.episodes, args.workers, args.quiet, args.backend, args.address)
+    json_path = Path(args.json) if args.json else None
+    try:
+        summary, rows = run_bench(
+            opts, args.episodes, args.workers, args.quiet, args.backend, args.address, json_path, args.resume
+        )
+    except KeyboardInterrupt:
+        if json_path is not None:
+            journal = Journal(json_path, asdict(opts))
+            print(
+                f"searchtta bench: {len(journal.load())} finished episodes kept in {journal.path}; "
+                "the same command with --resume flies the rest",
+                file=sys.stderr,
+            )
+        raise
     console = Console()
     table = Table(
         title=f"searchtta bench: {opts.suite}/{opts.split}, {opts.planner}, B={opts.budget}"
@@ -294,4 +338,9 @@ def run(args: argparse.Namespace) -> int:
             writer.writeheader()
             writer.writerows(rows)
         console.print(f"wrote {path} and {csv_path}")
+        Journal(path, asdict(opts)).remove()  # the run is on disk: its journals are done
+        if args.baseline:
+            from onboard.bench.paired import baseline_options
+
+            Journal(path, asdict(baseline_options(opts, args.baseline))).remove()
     return 0

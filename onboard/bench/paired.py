@@ -26,14 +26,16 @@ from onboard.bench.suites import DEFAULT_SCOPE
 from onboard.core.metrics import EpisodeMetrics
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from rich.console import Console
 
     from onboard.bench.suites import BenchOptions
 
 Z95 = 1.959964
-# cli.run_bench(opts, limit, workers, quiet, backend, address) -> (summary, per-episode rows)
+# cli.run_bench(opts, limit, workers, quiet, backend, address, json_path, resume) -> (summary, rows)
 RunBench = Callable[
-    ["BenchOptions", "int | None", "int | None", bool, str, "str | None"],
+    ["BenchOptions", "int | None", "int | None", bool, str, "str | None", "Path | None", bool],
     "tuple[dict[str, Any], list[dict[str, Any]]]",
 ]
 
@@ -144,6 +146,7 @@ def run_baseline(
     """Fly the baseline arm on the same episodes; add its summary and the paired report to
     `summary` (keys baseline, paired), write its episodes to <json>.baseline.csv, print the table."""
     from dataclasses import fields
+    from pathlib import Path
 
     from rich.table import Table
 
@@ -159,6 +162,8 @@ def run_baseline(
         args.quiet,
         getattr(args, "backend", "local"),
         getattr(args, "address", None),
+        Path(args.json) if args.json else None,  # its own journal, keyed by its options
+        getattr(args, "resume", False),
     )
     names = [f.name for f in fields(EpisodeMetrics)]
     arm = [EpisodeMetrics(**{k: r[k] for k in names}) for r in rows]
@@ -169,7 +174,6 @@ def run_baseline(
     summary["paired"] = report
     if args.json:  # the baseline's episodes beside the arm's CSV
         import csv
-        from pathlib import Path
 
         path = Path(args.json).with_suffix(".baseline.csv")
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,8 @@
 # planner or TTA constant was tuned on; avs-gt: all 776 GT maps), then table.py.
 #   bash docs/data/planners/run_table.sh [OUT_DIR]
 #   env: BUDGETS="256 384" (default both), RL_EPISODES=100, RL_SUITES="gt out in", WORKERS (bench default)
-# A row whose JSON exists is not flown again, so the script resumes. The IS + TTA rows are issue
+# A row whose JSON exists is not flown again, and a row cut short resumes from its journal
+# (--resume, docs/bench.md "Long runs"), so the script can be stopped and run again. The IS + TTA rows are issue
 # 13's runs on the same seed (docs/data/tta/seed4000: their baseline arm is IS without TTA).
 set -euo pipefail
 out=${1:-docs/data/planners/seed4000}
@@ -13,7 +14,7 @@ rl_suites=${RL_SUITES:-gt out in}
 workers=()
 [ -n "${WORKERS:-}" ] && workers=(--workers "$WORKERS")
 mkdir -p "$out"
-run() { local name=$1; shift; [ -f "$out/$name.json" ] || searchtta bench --quiet "${workers[@]}" "$@" --json "$out/$name.json"; }
+run() { local name=$1; shift; [ -f "$out/$name.json" ] || searchtta bench --quiet --resume "${workers[@]}" "$@" --json "$out/$name.json"; }
 for b in $budgets; do
   for p in lawnmower is greedy lookahead; do run "gt_${p}_$b" --suite avs-gt --planner $p --budget $b; done
   for split in out in; do
