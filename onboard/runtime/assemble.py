@@ -256,6 +256,15 @@ def build_tta(
 
     from onboard.runtime.tta_scheduler import Rejected, Reverted
 
+    class TTAUpdate:
+        def __call__(self, samples: list[Sample], step: int) -> UpdateResult:
+            return update(samples, step)
+
+        def warm_up(self, cell: tuple[int, int]) -> None:
+            """TTAScheduler.warm_up's: one real update at `cell`, the engine put back as it was."""
+            torch.set_num_threads(profile.threads)
+            engine.warm_up(cell)
+
     def update(samples: list[Sample], step: int) -> UpdateResult:
         torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
         new_map = engine.update(samples, step)
@@ -272,7 +281,7 @@ def build_tta(
             return Reverted(new_map, gain)
         return new_map
 
-    return update
+    return TTAUpdate()
 
 
 def make_vehicle(

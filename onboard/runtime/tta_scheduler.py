@@ -49,6 +49,8 @@ class Reverted:
 
 
 UpdateResult: TypeAlias = np.ndarray | Rejected | Reverted | None  # None: rejected, no reason
+# The worker's update. build_tta's also has warm_up(cell): one real update, the engine put back
+# as it was (TTAScheduler.warm_up runs it before take-off; a plain function gets a zero-count call).
 MapUpdate = Callable[[list[Sample], int], UpdateResult]
 Log = Callable[..., None]
 
@@ -154,13 +156,20 @@ class TTAScheduler:
     def warm_up(self, cell: tuple[int, int]) -> float | None:
         """Run one update before the mission, in the worker, and wait for it (result discarded).
 
-        The first update pays one-off costs (lazy imports, allocator and thread-pool start-up) that
-        hold the GIL for 100+ ms and would show up as loop lag mid-flight. Returns its latency in
-        seconds, or None if it raised (logged; in-flight updates will then fall back).
+        The first update pays one-off costs (lazy imports - torch._dynamo and sympy, 800+ modules,
+        on the first backward - allocator and thread-pool start-up) that hold the GIL for 100+ ms,
+        and the objects they leave make the next full garbage collections 30-40 ms long: loop lag
+        mid-flight. The update's own `warm_up(cell)` runs a real step on one detection and puts the
+        engine back; a plain update function is called once with no detection. Returns the
+        latency in seconds, or None if it raised (logged; in-flight updates will then fall back).
         """
         t0 = self.clock()
+        warm: Callable[[tuple[int, int]], None] | None = getattr(self.update, "warm_up", None)
         try:
-            self._executor.submit(self.update, [(cell, 0)], 0).result()
+            if warm is not None:
+                self._executor.submit(warm, cell).result()
+            else:
+                self._executor.submit(self.update, [(cell, 0)], 0).result()
         except Exception as exc:
             self.log("tta_warmup_failed", error=f"{type(exc).__name__}: {exc}"[:200])
             return None

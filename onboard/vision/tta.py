@@ -249,6 +249,23 @@ class TTAEngine:
                 return torch.sigmoid(self.logit_scale * (self._map_bf16() @ self.query))
             return self.scores()
 
+    def warm_up(self, cell: tuple[int, int]) -> None:
+        """One real update on a single detection at `cell`, then back to the base weights, before
+        the first update: the first one imports (torch._dynamo, sympy: 800+ modules on the first
+        backward) and starts allocators and thread pools, holding the GIL, and its new objects make
+        the next full garbage collections long. Run before take-off, none of that lands in flight."""
+        if self.last_scores is not None:
+            raise RuntimeError("TTAEngine.warm_up runs before the first update")
+        try:
+            self.update([(cell, 1)], 0)
+        finally:
+            self.restore_base()
+
+    def restore_base(self) -> None:
+        """Back to the state before any update: base weights, no last map or loss."""
+        self._reset()
+        self.last_scores, self.last_loss = None, None
+
     def _reset(self) -> None:
         self._deltas = None
         with torch.no_grad():

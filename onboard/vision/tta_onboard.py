@@ -171,6 +171,18 @@ class HabitatTTA:
     def _reject(self, step: int, reason: str, gain: float | None = None) -> None:
         self.history.append(UpdateRecord(step, False, reason, gain))
 
+    def warm_up(self, cell: tuple[int, int]) -> None:
+        """One real fit on a single detection at `cell`, then back to the query's map (see
+        TTAEngine.warm_up)."""
+        if self.history:
+            raise RuntimeError("HabitatTTA.warm_up runs before the first update")
+        try:
+            self.update([(cell, 1)], 0)
+        finally:
+            self.beta = np.zeros_like(self.beta)
+            self.history.clear()
+            self.last_scores = None
+
 
 class OnboardTTA:
     """The onboard mode, the default (docs/tta.md "The onboard mode"): the reference procedure's
@@ -287,6 +299,19 @@ class OnboardTTA:
             return ScoreMap.from_probabilities(to_grid(self.p0, self.grid)).planner
         self.history.append(UpdateRecord(step, False, "not_better", g, t))
         return None
+
+    def warm_up(self, cell: tuple[int, int]) -> None:
+        """One real update on a single detection at `cell` - the step, the line search's maps and
+        the likelihoods - then back to the query's map and the base weights (TTAEngine.warm_up:
+        the first update's one-off costs, paid before take-off)."""
+        if self.history:
+            raise RuntimeError("OnboardTTA.warm_up runs before the first update")
+        try:
+            self.update([(cell, 1)], 0)
+        finally:
+            self.history.clear()
+            self.last_scores = None
+            self.engine.restore_base()
 
     def margin(self, counts: np.ndarray) -> float:
         """The acceptance margin (nats): `noisy_min_gain` for a detector that is not the perfect

@@ -348,3 +348,37 @@ def test_a_rescaled_step_at_bf16_matches_the_engines_own_map(encoder):
     rounding = np.abs(maps["fp32"] - maps["bf16"]).max()
     assert rounding < 0.05 and maps["bf16_moved"] > 3 * rounding  # the 2x step is not the 1x map
     assert maps["bf16_moved"] == pytest.approx(maps["fp32_moved"], rel=0.2)
+
+
+@pytest.mark.parametrize("mode", ["onboard", "reference", "habitat"])
+def test_warm_up_takes_a_real_step_and_leaves_the_engine_as_it_was(mode):
+    """TTAScheduler.warm_up's call before take-off: it runs the update's whole path (the onboard
+    mode's zero-count call used to return before stepping, so the first in-flight update imported
+    torch._dynamo and sympy in the worker), and afterwards every update is exactly a fresh
+    engine's."""
+    ep, enc = _shipped()
+    cells, hits, names = _cells(ep)
+    crop, forest = cells == names.index("cropland"), cells == names.index("forest")
+    found = [c for c in hits if crop[c]][:6]
+    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:90]
+    samples = [(c, 0) for c in empty] + [(c, 1) for c in found]
+    kw = {"scope": "mlp"} if mode == "reference" else {}
+    fresh, warmed = (make_engine(enc, ep.query, mode=mode, **kw) for _ in range(2))
+    steps = []
+    inner = warmed if isinstance(warmed, TTAEngine) else getattr(warmed, "engine", None)
+    if inner is not None:
+        real = inner.update
+        inner.update = lambda s, t: (steps.append(len(s)), real(s, t))[1]
+    warmed.warm_up(found[0])
+    if inner is not None:
+        assert steps == [1]  # the real step ran, on one detection
+        inner.update = real
+        assert all(bool((p == b).all()) for p, b in zip(inner.params, inner._base, strict=True))
+    assert getattr(warmed, "history", []) == [] and warmed.last_scores is None
+    for step in (40, 120):
+        a, b = fresh.update(samples, step), warmed.update(samples, step)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, b)
+    with pytest.raises(RuntimeError, match="before the first update"):
+        warmed.warm_up(found[0])
