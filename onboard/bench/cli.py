@@ -11,7 +11,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -226,7 +226,6 @@ def run_bench(
                 results[i] = m
                 progress.advance(task)
         else:
-            chunk = max(1, len(todo) // (workers * 16))
             # forkserver, not fork: a forked child of a process with threads (Ray's, torch's,
             # onnxruntime's) can inherit a held lock or half-updated heap and crash (a segfault in
             # a worker's garbage collection was seen with Ray initialised in the parent)
@@ -234,9 +233,16 @@ def run_bench(
             with ProcessPoolExecutor(
                 workers, mp_context=ctx, initializer=_init_worker, initargs=(opts,)
             ) as pool:
-                for i, m in pool.map(_work, todo, chunksize=chunk):
-                    results[i] = m
-                    progress.advance(task)
+                # one task per episode, taken as each finishes: the journal holds every finished
+                # episode (an interrupted rl row loses only the episodes in flight)
+                try:
+                    for fut in as_completed([pool.submit(_work, ep) for ep in todo]):
+                        i, m = fut.result()
+                        results[i] = m
+                        progress.advance(task)
+                except BaseException:  # Ctrl-C or a failed episode: drop the queue, not the journal
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
     wall = time.perf_counter() - t0
     if journal is not None:
         journal.close()
