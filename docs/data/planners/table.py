@@ -1,6 +1,6 @@
 """Issue 12's planner table from `searchtta bench --json` files (each F.json has its F.csv).
 
-    python docs/data/planners/table.py docs/data/planners/seed4000/*.json [--md OUT.md]
+    python docs/data/planners/table.py docs/data/planners/seed4000/*.json [--md OUT.md] [--png OUT.png]
 
 Rows are grouped by suite, split and budget; within a group every arm is paired with the IS
 no-TTA run of the same group on the episodes both flew (by episode index) and the difference
@@ -42,7 +42,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("json", nargs="+", type=Path)
     ap.add_argument("--md", type=Path)
+    ap.add_argument("--png", type=Path, help="also draw the paired differences vs IS as a forest plot")
     args = ap.parse_args()
+    forest: list[tuple[str, str, dict]] = []  # (group, arm, paired CI vs IS)
     groups: dict[tuple, list[tuple[dict, dict[int, dict]]]] = {}
     for p in args.json:
         s, rows = load(p)
@@ -64,6 +66,7 @@ def main() -> None:
                 common = sorted(set(found) & set(base))
                 ci = mean_ci([found[i] - 100.0 * float(base[i]["found_frac"]) for i in common])
                 paired = fmt_ci(ci) + (f" (n={len(common)})" if len(common) != len(found) else "")
+                forest.append((f"{suite} {split} B={budget}", f"{arm_name(s)} (n={len(common)})", ci))
             bounds = [float(r["bound_frac"]) for r in rows.values() if r.get("bound_frac")]
             if bounds:
                 b = 100.0 * float(np.mean(bounds))
@@ -82,6 +85,57 @@ def main() -> None:
     print(text)
     if args.md is not None:
         args.md.write_text(text + "\n")
+    if args.png is not None:
+        draw_forest(forest, args.png)
+
+
+def draw_forest(rows: list[tuple[str, str, dict]], path: Path) -> None:
+    """Each arm's paired found % difference to IS with its 95 % CI, grouped by suite/split/B."""
+    import cv2
+
+    rows = [r for r in rows if r[2]["mean"] is not None]
+    lo = min(min(r[2]["ci_low"] for r in rows), 0.0)
+    hi = max(max(r[2]["ci_high"] for r in rows), 0.0)
+    lo, hi = np.floor(lo / 5) * 5, np.ceil(hi / 5) * 5
+    left, width, row_h, top = 330, 560, 22, 50
+    groups = list(dict.fromkeys(g for g, _, _ in rows))
+    height = top + row_h * (len(rows) + len(groups)) + 40
+    img = np.full((height, left + width + 70, 3), 255, np.uint8)
+    x_of = lambda v: int(left + (v - lo) / (hi - lo) * width)  # noqa: E731
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    cv2.putText(
+        img, "found % vs IS, paired by episode (95 % CI)", (left, 22), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA
+    )
+    for t in np.arange(lo, hi + 1e-9, 5):
+        x = x_of(t)
+        cv2.line(img, (x, top - 8), (x, height - 30), (0, 0, 0) if t == 0 else (225, 225, 225), 1)
+        cv2.putText(img, f"{t:+.0f}", (x - 12, height - 12), font, 0.4, (80, 80, 80), 1, cv2.LINE_AA)
+    y = top
+    for g in groups:
+        cv2.putText(img, g, (8, y + 4), font, 0.48, (0, 0, 0), 1, cv2.LINE_AA)
+        y += row_h
+        for _, arm, ci in (r for r in rows if r[0] == g):
+            colour = (
+                (40, 140, 40)
+                if ci["ci_low"] > 0
+                else ((40, 40, 200) if ci["ci_high"] < 0 else (120, 120, 120))
+            )
+            cv2.putText(img, arm, (24, y + 4), font, 0.42, (60, 60, 60), 1, cv2.LINE_AA)
+            cv2.line(img, (x_of(ci["ci_low"]), y), (x_of(ci["ci_high"]), y), colour, 2, cv2.LINE_AA)
+            cv2.circle(img, (x_of(ci["mean"]), y), 4, colour, -1, cv2.LINE_AA)
+            cv2.putText(
+                img,
+                f"{ci['mean']:+.2f}",
+                (x_of(ci["ci_high"]) + 6, y + 4),
+                font,
+                0.38,
+                colour,
+                1,
+                cv2.LINE_AA,
+            )
+            y += row_h
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
 
 
 if __name__ == "__main__":
