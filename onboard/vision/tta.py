@@ -261,6 +261,21 @@ class TTAEngine:
         finally:
             self.restore_base()
 
+    def last_step(self) -> list[torch.Tensor]:
+        """The last update's change of the adapted weights (weights - base), detached."""
+        return [p.detach() - b for p, b in zip(self.params, self._base, strict=True)]
+
+    def scaled_map(self, steps: Sequence[torch.Tensor], scale: float) -> ScoreMap:
+        """The map with the weights at base + scale * steps (`last_step()`: the same direction, only
+        its length changes; the onboard mode's line search): one map regeneration. The weights stay
+        there until the next update, which restarts from the base."""
+        with torch.no_grad():
+            for p, b, d in zip(self.params, self._base, steps, strict=True):
+                p.copy_(b + scale * d)
+        self._deltas = None  # the bf16 map is recomputed from the weights' change
+        probs = self.map_scores().double().numpy()
+        return ScoreMap.from_probabilities(to_grid(probs, self.grid))
+
     def restore_base(self) -> None:
         """Back to the state before any update: base weights, no last map or loss."""
         self._reset()

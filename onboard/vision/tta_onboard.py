@@ -276,7 +276,7 @@ class OnboardTTA:
         self.engine.update(samples, step)
         stepped = self.engine.last_scores
         assert stepped is not None  # set by every TTAEngine.update
-        steps = [p.detach() - b for p, b in zip(self.engine.params, self.engine._base, strict=True)]
+        steps = self.engine.last_step()
         best: tuple[float, float, float, ScoreMap] | None = None  # (score, gain, scale, map)
         for t in self.noisy_scales if self.noisy(counts) else self.scales:
             scores = stepped if t == 1.0 else rescaled_scores(self.engine, steps, t)
@@ -334,12 +334,7 @@ class OnboardTTA:
 def rescaled_scores(engine: TTAEngine, steps: Sequence[torch.Tensor], scale: float) -> ScoreMap:
     """The map of the engine's last step taken `scale` times as far (weights base + scale * step;
     the step direction is the reference one, only its length changes): one map regeneration."""
-    with torch.no_grad():
-        for p, b, d in zip(engine.params, engine._base, steps, strict=True):
-            p.copy_(b + scale * d)
-    engine._deltas = None  # bf16 map: recomputed from the weights' change
-    probs = engine.map_scores().double().numpy()
-    return ScoreMap.from_probabilities(to_grid(probs, engine.grid))
+    return engine.scaled_map(steps, scale)
 
 
 def report_weight(counts: np.ndarray) -> float:
