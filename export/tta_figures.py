@@ -3,7 +3,8 @@
     python -m export.tta_figures --out docs/img [--seed 2000] [--episodes out:3,out:7] [--budget 256]
 
 Each row is one SynthAVS episode flown by the synth bench's own code path (IS planner, the
-shipped compact model, the onboard TTA mode and, beside it, the reference mode): the query's map
+shipped compact model, the onboard TTA mode on its default scope and, beside it, the reference
+mode, by default on scope mlp as docs/tta.md's reference rows): the query's map
 with the path and detections, the last onboard map, the last reference map, and the
 ground truth with every target. RMSE to the ground truth is in each panel's title. Writes
 tta_before_after.png.
@@ -19,59 +20,28 @@ import cv2
 import numpy as np
 
 from export.synth_figures import PANEL, _heat, _label
-from onboard.bench.episode_runner import run_episode
-from onboard.bench.suites import BenchOptions
-from onboard.bench.synth_suite import _adapter, _model, _tta_engine, detector_model
-from onboard.core.grid import GRID_N, nearest_cell
+from onboard.bench.suites import DEFAULT_SCOPE, BenchOptions
+from onboard.bench.synth_suite import SynthJob, fly_synth_episode
+from onboard.core.grid import GRID_N
 from onboard.core.metrics import rmse
-from onboard.planners import make_planner
 from onboard.sim.synthavs import generate_episode
-from onboard.sim.synthavs.detector import EpisodeDetector
-from onboard.sim.synthavs.episode import SPLIT_CODES
 
 DEFAULT_EPISODES = "out:3,out:11,in:5"
 
 
 def fly(
-    split: str, index: int, seed: int, budget: int, mode: str
+    split: str, index: int, seed: int, budget: int, mode: str, scope: str
 ) -> tuple[np.ndarray, np.ndarray, list, list]:
-    """(first map, last map, trajectory, cells where targets were found) of one bench episode."""
+    """(first map, last map, trajectory, cells where targets were found) of one bench episode,
+    flown by the bench's own fly_synth_episode (`searchtta bench --suite synth --planner is --tta
+    --tta-mode MODE --tta-scope SCOPE`)."""
     opts = BenchOptions(
-        "synth",
-        split,
-        "is",
-        budget,
-        seed=seed,
-        tta=True,
-        tta_scope="full" if mode == "reference" else "head",
-        extra={"tta_mode": mode},
+        "synth", split, "is", budget, seed=seed, tta=True, tta_scope=scope, extra={"tta_mode": mode}
     )
-    ep = generate_episode(split, index, seed=seed)
-    encoder, full = _model(opts)
-    encoder.encode(ep.tile)
-    first = encoder.score_map(ep.query).planner
-    detector = EpisodeDetector(detector_model(opts), ep.targets, seed=(seed, SPLIT_CODES[split], index))
-    adapt = _adapter(_tta_engine(encoder, full, ep, opts), detector)
-    maps = [first]
-
-    def record(state):
-        new = adapt(state)
-        if new is not None:
-            maps.append(new)
-        return new
-
-    _, state = run_episode(
-        ep.targets,
-        nearest_cell(*ep.start),
-        budget,
-        make_planner("is"),
-        first,
-        seed=seed + index,
-        adapter=record,
-        gt_map=ep.gt_map,
-    )
+    flight = fly_synth_episode(SynthJob(index, f"{split}{index}", split), opts)
+    state = flight.state
     found = [c for c, n in zip(state.trajectory, state.new_per_step, strict=True) if n > 0]
-    return first, maps[-1], list(state.trajectory), found
+    return flight.maps[0], flight.maps[-1], list(state.trajectory), found
 
 
 def _path(img: np.ndarray, trajectory: list, found: list) -> np.ndarray:
@@ -84,12 +54,14 @@ def _path(img: np.ndarray, trajectory: list, found: list) -> np.ndarray:
     return img
 
 
-def figure(episodes: list[tuple[str, int]], seed: int, budget: int) -> np.ndarray:
+def figure(
+    episodes: list[tuple[str, int]], seed: int, budget: int, reference_scope: str = "mlp"
+) -> np.ndarray:
     rows = []
     for split, index in episodes:
         ep = generate_episode(split, index, seed=seed)
-        first, onboard, traj, found = fly(split, index, seed, budget, "onboard")
-        _, reference, _, _ = fly(split, index, seed, budget, "reference")
+        first, onboard, traj, found = fly(split, index, seed, budget, "onboard", DEFAULT_SCOPE["onboard"])
+        _, reference, _, _ = fly(split, index, seed, budget, "reference", reference_scope)
         rows.append(
             np.concatenate(
                 [
@@ -98,7 +70,10 @@ def figure(episodes: list[tuple[str, int]], seed: int, budget: int) -> np.ndarra
                         f"{split}-{index} query map, RMSE {rmse(first, ep.gt_map):.3f}",
                     ),
                     _label(_heat(onboard), f"onboard TTA, RMSE {rmse(onboard, ep.gt_map):.3f}"),
-                    _label(_heat(reference), f"reference TTA, RMSE {rmse(reference, ep.gt_map):.3f}"),
+                    _label(
+                        _heat(reference),
+                        f"reference ({reference_scope}), RMSE {rmse(reference, ep.gt_map):.3f}",
+                    ),
                     _label(_heat(ep.gt_map, ep.targets), f"truth: {ep.species.name}"),
                 ],
                 axis=1,
@@ -123,10 +98,8 @@ def _episodes(text: str) -> list[tuple[str, int]]:
     out = []
     for item in text.split(","):
         split, _, index = item.partition(":")
-        if split not in SPLIT_CODES or not index.isdigit():
-            raise SystemExit(
-                f"--episodes: {item!r} is not SPLIT:INDEX (SPLIT one of {', '.join(SPLIT_CODES)})"
-            )
+        if split not in ("in", "out") or not index.isdigit():
+            raise SystemExit(f"--episodes: {item!r} is not SPLIT:INDEX (SPLIT one of in, out)")
         out.append((split, int(index)))
     return out
 
@@ -139,10 +112,19 @@ def main(argv: list[str] | None = None) -> int:
         "--episodes", default=DEFAULT_EPISODES, help=f"SPLIT:INDEX list (default {DEFAULT_EPISODES})"
     )
     p.add_argument("--budget", type=int, default=256, help="moves per episode (default 256)")
+    p.add_argument(
+        "--reference-scope",
+        default="mlp",
+        choices=["head", "mlp", "full"],
+        help="what the reference-mode panel adapts (default mlp, as docs/tta.md's reference rows; "
+        "full: the paper's whole encoder)",
+    )
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "tta_before_after.png"
-    cv2.imwrite(str(path), figure(_episodes(args.episodes), args.seed, args.budget)[:, :, ::-1])
+    cv2.imwrite(
+        str(path), figure(_episodes(args.episodes), args.seed, args.budget, args.reference_scope)[:, :, ::-1]
+    )
     print(f"wrote {path}")
     return 0
 

@@ -93,6 +93,21 @@ def detector_model(opts: BenchOptions) -> DetectorModel:
 
 
 def run_synth_episode(job: SynthJob, opts: BenchOptions) -> EpisodeMetrics:
+    return fly_synth_episode(job, opts).metrics
+
+
+@dataclass
+class SynthFlight:
+    """One bench episode's figures and what a picture of it needs (export/tta_figures.py)."""
+
+    metrics: EpisodeMetrics
+    state: EpisodeState
+    maps: list[np.ndarray]  # the planner maps flown: the query's, then every one TTA applied
+
+
+def fly_synth_episode(job: SynthJob, opts: BenchOptions) -> SynthFlight:
+    """The bench's episode (the figures come from here too, so a picture shows what the bench
+    measured)."""
     from onboard.sim.synthavs import generate_episode
     from onboard.sim.synthavs.episode import SPLIT_CODES
 
@@ -108,8 +123,18 @@ def run_synth_episode(job: SynthJob, opts: BenchOptions) -> EpisodeMetrics:
     )
     engine = _tta_engine(encoder, full, ep, opts) if opts.tta else None
     adapter = None if engine is None and detector.model.perfect else _adapter(engine, detector)
+    maps = [initial]
+    if adapter is not None:
+        adapt = adapter
+
+        def adapter(state: EpisodeState) -> np.ndarray | None:
+            new = adapt(state)
+            if new is not None:
+                maps.append(new)
+            return new
+
     planner = make_planner(opts.planner)
-    metrics, _ = run_episode(
+    metrics, state = run_episode(
         ep.targets,
         nearest_cell(*ep.start),
         opts.budget,
@@ -124,7 +149,7 @@ def run_synth_episode(job: SynthJob, opts: BenchOptions) -> EpisodeMetrics:
         metrics.found = len(detector.reported)
         metrics.found_frac = metrics.found / metrics.total if metrics.total else float("nan")
         metrics.steps_to_first = steps_to_first(detector.true_per_step)
-    return metrics
+    return SynthFlight(metrics, state, maps)
 
 
 def _tta_engine(
