@@ -162,3 +162,36 @@ def test_bad_address_is_one_line(capsys, no_leftovers, extra, msg):
     assert main([*argv, *extra]) == 2
     err = capsys.readouterr().err
     assert msg in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_run_cut_short_resumes_on_ray_with_the_local_figures(tmp_path, monkeypatch, no_leftovers):
+    """The journal serves both backends: a local run interrupted after 3 episodes, resumed with
+    --backend ray, writes the CSV of one uninterrupted local run."""
+    import onboard.bench.cli as bench_cli
+
+    common = ["bench", "--suite", "synth", "--planner", "is", "--budget", "32", "--episodes", "6", "--quiet"]
+    assert main([*common, "--workers", "1", "--json", str(tmp_path / "whole.json")]) == 0
+    real = bench_cli.run_one
+
+    def cut(ep, opts):
+        if ep.index == 3:
+            raise KeyboardInterrupt
+        return real(ep, opts)
+
+    monkeypatch.setattr(bench_cli, "run_one", cut)
+    assert main([*common, "--workers", "1", "--json", str(tmp_path / "cut.json")]) == 130
+    monkeypatch.setattr(bench_cli, "run_one", real)
+    resumed = [
+        *common,
+        "--backend",
+        "ray",
+        "--workers",
+        "2",
+        "--resume",
+        "--json",
+        str(tmp_path / "cut.json"),
+    ]
+    assert main(resumed) == 0
+    assert (tmp_path / "cut.csv").read_text() == (tmp_path / "whole.csv").read_text()
+    assert json.loads((tmp_path / "cut.json").read_text())["resumed_episodes"] == 3
+    assert not list(tmp_path.glob("*.journal.jsonl"))
