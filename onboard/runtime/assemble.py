@@ -257,29 +257,29 @@ def build_tta(
     from onboard.runtime.tta_scheduler import Rejected, Reverted
 
     class TTAUpdate:
+        """The worker's update (samples, step -> map / Rejected / Reverted), with the warm-up
+        TTAScheduler.warm_up runs before take-off."""
+
         def __call__(self, samples: list[Sample], step: int) -> UpdateResult:
-            return update(samples, step)
+            torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
+            new_map = engine.update(samples, step)
+            history: list[UpdateRecord] | None = getattr(engine, "history", None)  # onboard, habitat
+            last = history[-1] if history else None
+            gain: dict[str, float | None] = {
+                "gain_nats": None if last is None or last.gain is None else round(last.gain, 3)
+            }
+            if new_map is None:  # the onboard mode rejected it: say why in the event log
+                # only the onboard and habitat engines reject (TTAEngine.update always returns a map)
+                assert last is not None
+                return Rejected(last.reason, gain)
+            if last is not None and last.reason == "reverted":  # back to the query's map: say so
+                return Reverted(new_map, gain)
+            return new_map
 
         def warm_up(self, cell: tuple[int, int]) -> None:
-            """TTAScheduler.warm_up's: one real update at `cell`, the engine put back as it was."""
+            """One real update at `cell`, the engine put back as it was."""
             torch.set_num_threads(profile.threads)
             engine.warm_up(cell)
-
-    def update(samples: list[Sample], step: int) -> UpdateResult:
-        torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
-        new_map = engine.update(samples, step)
-        history: list[UpdateRecord] | None = getattr(engine, "history", None)  # onboard, habitat
-        last = history[-1] if history else None
-        gain: dict[str, float | None] = {
-            "gain_nats": None if last is None or last.gain is None else round(last.gain, 3)
-        }
-        if new_map is None:  # the onboard mode rejected it: say why in the event log
-            # only the onboard and habitat engines reject (TTAEngine.update always returns a map)
-            assert last is not None
-            return Rejected(last.reason, gain)
-        if last is not None and last.reason == "reverted":  # back to the query's map: say so
-            return Reverted(new_map, gain)
-        return new_map
 
     return TTAUpdate()
 

@@ -149,12 +149,7 @@ def test_onboard_keeps_the_reference_map_only_when_it_explains_the_detections():
     """The missed-habitat samples: the reference step raises cropland and the likelihood gains by
     more than the margin, so the onboard map is exactly the reference engine's; a margin no step
     can meet rejects the same update and keeps the map."""
-    ep, enc = _shipped()
-    cells, hits, names = _cells(ep)
-    crop, forest = cells == names.index("cropland"), cells == names.index("forest")
-    found = [c for c in hits if crop[c]][:6]
-    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:90]
-    samples = [(c, 0) for c in empty] + [(c, 1) for c in found]
+    ep, enc, samples = _missed_habitat_samples()
     reference = make_engine(enc, ep.query, mode="reference", scope="mlp").update(samples, 120)
     onboard = make_engine(enc, ep.query, mode="onboard")
     kept = onboard.update(samples, 120)
@@ -356,12 +351,8 @@ def test_warm_up_takes_a_real_step_and_leaves_the_engine_as_it_was(mode):
     mode's zero-count call used to return before stepping, so the first in-flight update imported
     torch._dynamo and sympy in the worker), and afterwards every update is exactly a fresh
     engine's."""
-    ep, enc = _shipped()
-    cells, hits, names = _cells(ep)
-    crop, forest = cells == names.index("cropland"), cells == names.index("forest")
-    found = [c for c in hits if crop[c]][:6]
-    empty = [tuple(c) for c in np.argwhere(forest | crop) if tuple(c) not in hits][:90]
-    samples = [(c, 0) for c in empty] + [(c, 1) for c in found]
+    ep, enc, samples = _missed_habitat_samples()
+    found = [c for c, k in samples if k == 1]
     kw = {"scope": "mlp"} if mode == "reference" else {}
     fresh, warmed = (make_engine(enc, ep.query, mode=mode, **kw) for _ in range(2))
     steps = []
