@@ -30,4 +30,10 @@ for b in $budgets; do
     else run "${s}_rl_$b" --suite synth --split $s --planner rl --budget $b --episodes "$rl_eps" --seed 4000; fi
   done
 done
-python docs/data/planners/table.py "$out"/*.json --md "$out/table.md"
+# the IS + TTA rows are issue 13's (docs/data/tta/seed4000); the table is drawn only for the seed-4000 set
+tta=docs/data/tta/seed4000
+if [ "$out" = docs/data/planners/seed4000 ]; then
+  python docs/data/planners/table.py "$out"/*.json "$tta"/{out,in}{256,384}.json --md "$out/table.md" --png docs/img/planner_table_seed4000.png
+else
+  python docs/data/planners/table.py "$out"/*.json --md "$out/table.md"
+fi
