@@ -1,4 +1,4 @@
-"""Issue 13, round 2 tuning harness (tuning world seeds 101-104 only; never 2000/3000/4000).
+"""Issue 13, tuning harness of rounds 2-4 (tuning world seeds 101-104 only; never 2000/3000/4000).
 
     python docs/data/tta/tuning_round2.py SPLIT SEED N ARM [recall=0.8 fp=0.02] [k=v ...]
 
@@ -6,7 +6,9 @@ ARM `none` flies no TTA (cached per split/seed/detector; the paired baseline of 
 any other ARM is a label: the onboard engine is OnboardTTA(**k=v) built by make_engine's own
 code path (so the arm is exactly what `searchtta bench --tta` would fly with those keywords).
 Per-episode (found_frac, rmse_first, rmse_last) go to /tmp/t13/*.npy; the paired difference
-against `none` is printed.
+against `none` is printed. Every update's record (episode, step, accepted, reason, gain, scale,
+and how much better the query's map explains the samples than a flat map, nats) goes to
+/tmp/t13/*.updates.json (round 4).
 """
 import os
 
@@ -52,23 +54,43 @@ def main() -> None:
         return eng
 
     TO.make_engine = me
+    orig_update = TO.OnboardTTA.update
+
+    def update(self, samples, step):  # also record how much better the query explains the samples than a flat map
+        idx, counts = TO.sample_indices(samples, self.grid)
+        q = float("nan")
+        if counts.sum() > 0:
+            phi = TO.false_positive_floor(self.p0, idx, counts, self.fp_per_step, self.floor)
+            flat = np.full_like(self.p0, float(self.p0.mean()))
+            q = -TO.likelihood_gain(flat, self.p0, idx, counts, phi) / TO.report_weight(counts)
+        self.query_vs_flat = getattr(self, "query_vs_flat", []) + [q]
+        return orig_update(self, samples, step)
+
+    TO.OnboardTTA.update = update
     extra = {"tta_mode": "onboard", "detector_recall": recall, "detector_fp_rate": fp}
     opts = BenchOptions("synth", split, "is", 256, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
     det = f"r{recall:g}_fp{fp:g}"
     tag = f"{split}_{seed}_{n}_{det}_{arm}"
     t = time.time()
     res = []
+    records = []
     for i in range(n):
         m = synth_suite.run_synth_episode(synth_suite.SynthJob(i, f"{split}{i}", split), opts)
         res.append((m.found_frac, m.rmse_first, m.rmse_last))
+        for e in engines:
+            qs = getattr(e, "query_vs_flat", [])
+            for j, h in enumerate(getattr(e, "history", [])):
+                records.append((i, h.step, int(h.accepted), h.reason, h.gain, h.scale, qs[j] if j < len(qs) else None))
+        engines.clear()
     r = np.array(res, dtype=float)
     OUT.mkdir(exist_ok=True)
     np.save(OUT / f"{tag}.npy", r)
-    hist = [h for e in engines for h in getattr(e, "history", []) if h.reason != "no_detections"]
-    acc = [h for h in hist if h.accepted]
+    import json
+
+    (OUT / f"{tag}.updates.json").write_text(json.dumps(records))
+    hist = [h for h in records if h[3] != "no_detections"]
     if hist:
-        sc = np.mean([h.scale for h in acc]) if acc and acc[0].scale is not None else float("nan")
-        print(f"  updates {len(hist)} accepted {len(acc) / len(hist):.2f} mean scale {sc:.2f}", flush=True)
+        print(f"  updates {len(hist)} accepted {sum(h[2] for h in hist) / len(hist):.2f}", flush=True)
     line = f"{tag:60s} found {100 * np.nanmean(r[:, 0]):.2f} rmse_last {np.nanmean(r[:, 2]):.4f} wall {time.time() - t:.0f}s"
     base = OUT / f"{split}_{seed}_{n}_{det}_none.npy"
     if arm != "none" and base.exists():
