@@ -4,7 +4,8 @@
 
 Rows are grouped by suite, split and budget; within a group every arm is paired with the IS
 no-TTA run of the same group on the episodes both flew (by episode index) and the difference
-in found % gets a 95 % interval (onboard.bench.paired.mean_ci). For avs-gt the path-free bound
+in found % gets a 95 % interval (onboard.bench.paired.mean_ci); a TTA arm of another planner is
+also paired with that planner's own no-TTA run ("vs rl: ..."). For avs-gt the path-free bound
 (top B+1 cells of the GT map, no path) and the share of the IS-to-bound gap closed are added.
 """
 
@@ -67,6 +68,11 @@ def main() -> None:
                 ci = mean_ci([found[i] - 100.0 * float(base[i]["found_frac"]) for i in common])
                 paired = fmt_ci(ci) + (f" (n={len(common)})" if len(common) != len(found) else "")
                 forest.append((f"{suite} {split} B={budget}", f"{arm_name(s)} (n={len(common)})", ci))
+            own = next((r for s2, r in runs if s2["planner"] == s["planner"] and not s2.get("tta")), None)
+            if s.get("tta") and s["planner"] != "is" and own is not None:  # TTA's own effect on that planner
+                common = sorted(set(found) & set(own))
+                own_ci = mean_ci([found[i] - 100.0 * float(own[i]["found_frac"]) for i in common])
+                paired += f"; vs {s['planner']}: {fmt_ci(own_ci)}"
             bounds = [float(r["bound_frac"]) for r in rows.values() if r.get("bound_frac")]
             if bounds:
                 b = 100.0 * float(np.mean(bounds))
