@@ -30,6 +30,14 @@ for b in $budgets; do
     else run "${s}_rl_$b" --suite synth --split $s --planner rl --budget $b --episodes "$rl_eps" --seed 4000; fi
   done
 done
+# rl + TTA (env RL_TTA_SUITES, default none; e.g. "out in"): only the TTA arm is flown - table.py pairs it
+# by episode with the plain rl row of the same suite and budget (same seed, same episodes), which is the
+# --baseline no-tta arm without flying it a second time
+for b in $budgets; do
+  for s in ${RL_TTA_SUITES:-}; do
+    run "${s}_rl_tta_$b" --suite synth --split $s --planner rl --tta --budget $b --episodes "$rl_eps" --seed 4000
+  done
+done
 # the IS + TTA rows are issue 13's (docs/data/tta/seed4000); the table is drawn only for the seed-4000 set
 tta=docs/data/tta/seed4000
 if [ "$out" = docs/data/planners/seed4000 ]; then
