@@ -211,41 +211,43 @@ def run_bench(
         disable=quiet,
         transient=True,
     )
-    with progress:
-        task = progress.add_task("bench", total=len(eps), completed=len(eps) - len(todo))
-        if not todo:
-            pass  # every episode is in the journal
-        elif backend == "ray":
-            from onboard.bench.ray_backend import run_ray
+    try:
+        with progress:
+            task = progress.add_task("bench", total=len(eps), completed=len(eps) - len(todo))
+            if not todo:
+                pass  # every episode is in the journal
+            elif backend == "ray":
+                from onboard.bench.ray_backend import run_ray
 
-            workers = run_ray(opts, todo, requested, address, results, lambda n: progress.advance(task, n))
-        elif workers == 1:
-            _init_worker(opts)
-            for ep in todo:
-                i, m = _work(ep)
-                results[i] = m
-                progress.advance(task)
-        else:
-            # forkserver, not fork: a forked child of a process with threads (Ray's, torch's,
-            # onnxruntime's) can inherit a held lock or half-updated heap and crash (a segfault in
-            # a worker's garbage collection was seen with Ray initialised in the parent)
-            ctx = multiprocessing.get_context("forkserver")
-            with ProcessPoolExecutor(
-                workers, mp_context=ctx, initializer=_init_worker, initargs=(opts,)
-            ) as pool:
-                # one task per episode, taken as each finishes: the journal holds every finished
-                # episode (an interrupted rl row loses only the episodes in flight)
-                try:
-                    for fut in as_completed([pool.submit(_work, ep) for ep in todo]):
-                        i, m = fut.result()
-                        results[i] = m
-                        progress.advance(task)
-                except BaseException:  # Ctrl-C or a failed episode: drop the queue, not the journal
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
+                workers = run_ray(opts, todo, requested, address, results, lambda n: progress.advance(task, n))
+            elif workers == 1:
+                _init_worker(opts)
+                for ep in todo:
+                    i, m = _work(ep)
+                    results[i] = m
+                    progress.advance(task)
+            else:
+                # forkserver, not fork: a forked child of a process with threads (Ray's, torch's,
+                # onnxruntime's) can inherit a held lock or half-updated heap and crash (a segfault in
+                # a worker's garbage collection was seen with Ray initialised in the parent)
+                ctx = multiprocessing.get_context("forkserver")
+                with ProcessPoolExecutor(
+                    workers, mp_context=ctx, initializer=_init_worker, initargs=(opts,)
+                ) as pool:
+                    # one task per episode, taken as each finishes: the journal holds every finished
+                    # episode (an interrupted rl row loses only the episodes in flight)
+                    try:
+                        for fut in as_completed([pool.submit(_work, ep) for ep in todo]):
+                            i, m = fut.result()
+                            results[i] = m
+                            progress.advance(task)
+                    except BaseException:  # Ctrl-C or a failed episode: drop the queue, not the journal
+                        pool.shutdown(wait=False, cancel_futures=True)
+                        raise
+    finally:  # every finished episode is already flushed; the file is closed however the run ends
+        if journal is not None:
+            journal.close()
     wall = time.perf_counter() - t0
-    if journal is not None:
-        journal.close()
     ordered = [results[ep.index] for ep in eps]
     summary: dict[str, Any] = {
         "suite": opts.suite,
