@@ -39,6 +39,12 @@ def fmt_ci(ci: dict) -> str:
     return f"{ci['mean']:+.2f} [{ci['ci_low']:+.2f}, {ci['ci_high']:+.2f}]"
 
 
+def paired_vs(found: dict[int, float], other: dict[int, dict]) -> tuple[dict, int]:
+    """Paired found % difference to `other`'s rows on the episodes both flew, and their count."""
+    common = sorted(set(found) & set(other))
+    return mean_ci([found[i] - 100.0 * float(other[i]["found_frac"]) for i in common]), len(common)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("json", nargs="+", type=Path)
@@ -64,15 +70,13 @@ def main() -> None:
             paired = "-"
             bound, gap = "-", "-"
             if base is not None and not (s["planner"] == "is" and not s.get("tta")):
-                common = sorted(set(found) & set(base))
-                ci = mean_ci([found[i] - 100.0 * float(base[i]["found_frac"]) for i in common])
-                paired = fmt_ci(ci) + (f" (n={len(common)})" if len(common) != len(found) else "")
-                forest.append((f"{suite} {split} B={budget}", f"{arm_name(s)} (n={len(common)})", ci))
-            own = next((r for s2, r in runs if s2["planner"] == s["planner"] and not s2.get("tta")), None)
-            if s.get("tta") and s["planner"] != "is" and own is not None:  # TTA's own effect on that planner
-                common = sorted(set(found) & set(own))
-                own_ci = mean_ci([found[i] - 100.0 * float(own[i]["found_frac"]) for i in common])
-                paired += f"; vs {s['planner']}: {fmt_ci(own_ci)}"
+                ci, n = paired_vs(found, base)
+                paired = fmt_ci(ci) + (f" (n={n})" if n != len(found) else "")
+                forest.append((f"{suite} {split} B={budget}", f"{arm_name(s)} (n={n})", ci))
+            if s.get("tta") and s["planner"] != "is":  # TTA's own effect on that planner
+                own = next((r for s2, r in runs if s2["planner"] == s["planner"] and not s2.get("tta")), None)
+                if own is not None:
+                    paired += f"; vs {s['planner']}: {fmt_ci(paired_vs(found, own)[0])}"
             bounds = [float(r["bound_frac"]) for r in rows.values() if r.get("bound_frac")]
             if bounds:
                 b = 100.0 * float(np.mean(bounds))

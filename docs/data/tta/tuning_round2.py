@@ -10,6 +10,7 @@ against `none` is printed. Every update's record (episode, step, accepted, reaso
 and how much better the query's map explains the samples than a flat map, nats) goes to
 /tmp/t13/*.updates.json (round 4).
 """
+import json
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -85,8 +86,6 @@ def main() -> None:
     r = np.array(res, dtype=float)
     OUT.mkdir(exist_ok=True)
     np.save(OUT / f"{tag}.npy", r)
-    import json
-
     (OUT / f"{tag}.updates.json").write_text(json.dumps(records))
     hist = [h for h in records if h[3] != "no_detections"]
     if hist:
