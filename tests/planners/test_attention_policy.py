@@ -150,3 +150,19 @@ def test_slot_tables():
     for cell in ((0, 1), (1, 0), (1, 1)):
         i = cell[1] * N + cell[0]
         assert not ra[i][rt[i] == 0].any()
+
+
+def test_shipped_weights_are_the_shipped_onnx():
+    """onboard/assets/policy ships the torch weights the ONNX graph was exported from, so the policy
+    can be fine-tuned or re-exported without training it again: they load strict and give the
+    graph's moves."""
+    from export.policy_onnx import policy_parity
+    from onboard.planners.attention_policy import load_safetensors
+    from onboard.planners.rl import default_policy_path
+
+    onnx_path = default_policy_path()
+    net = load_safetensors(onnx_path.with_suffix(".safetensors"))
+    torch.set_num_threads(1)
+    result = policy_parity(net, onnx_path, count=100, batch=50)  # the first 92 are the border cells
+    assert result["argmax_agree"] == 100
+    assert result["max_abs_logp_diff"] <= 2e-5, result  # fp32 through 7 layers (MODEL_CARD.md)
