@@ -37,6 +37,7 @@ def main() -> None:
         except ValueError:
             params[k] = v
     recall, fp = float(params.pop("recall", 1.0)), float(params.pop("fp", 0.0))
+    direction = str(params.pop("direction", "sign"))  # round 5: the step's direction (see steepest_step)
     import torch
 
     torch.set_num_threads(1)
@@ -55,6 +56,30 @@ def main() -> None:
         return eng
 
     TO.make_engine = me
+    if direction != "sign":
+        import onboard.vision.tta as TT
+
+        def steepest_step(params_, lr, eps=1e-8):  # round 5: the gradient's own direction, not its sign
+            # the same L2 length as the sign step (lr * sqrt(n)), over all tensors ("grad") or per tensor ("gradt")
+            grads = [q.grad for q in params_]
+            total = sum(float(g.square().sum()) for g in grads if g is not None) ** 0.5
+            n_all = sum(g.numel() for g in grads if g is not None)
+            out = []
+            with torch.no_grad():
+                for q, g in zip(params_, grads):
+                    if g is None:
+                        out.append(None)
+                        continue
+                    if direction == "gradt":
+                        step = g * (-lr * g.numel() ** 0.5 / (float(g.norm()) + eps))
+                    else:
+                        step = g * (-lr * n_all ** 0.5 / (total + eps))
+                    q.add_(step)
+                    q.grad = None
+                    out.append(step)
+            return out
+
+        TT.first_adam_step = steepest_step
     orig_update = TO.OnboardTTA.update
 
     def update(self, samples, step):  # also record how much better the query explains the samples than a flat map
