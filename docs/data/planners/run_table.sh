@@ -41,7 +41,8 @@ done
 # the IS + TTA rows are issue 13's (docs/data/tta/seed4000); the table is drawn only for the seed-4000 set
 tta=docs/data/tta/seed4000
 if [ "$out" = docs/data/planners/seed4000 ]; then
-  python docs/data/planners/table.py "$out"/*.json "$tta"/{out,in}{256,384}.json --md "$out/table.md" --png docs/img/planner_table_seed4000.png
+  python docs/data/planners/table.py "$out"/*.json "$tta"/{out,in}{256,384}.json --md "$out/table.md" --png docs/img/planner_table_seed4000.png \
+    --into docs/bench.md
 else
   python docs/data/planners/table.py "$out"/*.json --md "$out/table.md"
 fi

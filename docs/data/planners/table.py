@@ -1,6 +1,7 @@
 """Issue 12's planner table from `searchtta bench --json` files (each F.json has its F.csv).
 
     python docs/data/planners/table.py docs/data/planners/seed4000/*.json [--md OUT.md] [--png OUT.png]
+        [--into docs/bench.md]
 
 Rows are grouped by suite, split and budget; within a group every arm is paired with the IS
 no-TTA run of the same group on the episodes both flew (by episode index) and the difference
@@ -21,6 +22,7 @@ import numpy as np
 from onboard.bench.paired import mean_ci
 
 ORDER = ["lawnmower", "is", "greedy", "lookahead", "rl"]
+BEGIN, END = "<!-- planner-table: table.py --into -->", "<!-- /planner-table -->"
 
 
 def load(path: Path) -> tuple[dict, dict[int, dict]]:
@@ -50,6 +52,9 @@ def main() -> None:
     ap.add_argument("json", nargs="+", type=Path)
     ap.add_argument("--md", type=Path)
     ap.add_argument("--png", type=Path, help="also draw the paired differences vs IS as a forest plot")
+    ap.add_argument(
+        "--into", type=Path, help=f"also replace the table between {BEGIN} and {END} in this Markdown file"
+    )
     args = ap.parse_args()
     forest: list[tuple[str, str, dict]] = []  # (group, arm, paired CI vs IS)
     groups: dict[tuple, list[tuple[dict, dict[int, dict]]]] = {}
@@ -95,8 +100,20 @@ def main() -> None:
     print(text)
     if args.md is not None:
         args.md.write_text(text + "\n")
+    if args.into is not None:
+        replace_between_markers(args.into, text)
     if args.png is not None:
         draw_forest(forest, args.png)
+
+
+def replace_between_markers(path: Path, table: str) -> None:
+    """Put `table` between the BEGIN and END comment lines of `path` (each must occur once)."""
+    doc = path.read_text()
+    if doc.count(BEGIN) != 1 or doc.count(END) != 1 or doc.index(BEGIN) > doc.index(END):
+        raise SystemExit(f"table.py: {path} needs one {BEGIN} line followed by one {END} line")
+    head, rest = doc.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    path.write_text(f"{head}{BEGIN}\n{table}\n{END}{tail}")
 
 
 def draw_forest(rows: list[tuple[str, str, dict]], path: Path) -> None:
