@@ -44,7 +44,7 @@ def patch_scores(
 ) -> np.ndarray:
     """Patch probabilities p = sigmoid(logit_scale * cos), shape (N,)."""
     logits = logit_scale * cosine_similarity(patch_embeddings, query_embedding)
-    return 1.0 / (1.0 + np.exp(-logits))
+    return np.asarray(1.0 / (1.0 + np.exp(-logits)))
 
 
 def to_grid(scores: np.ndarray, grid: int = GRID_N) -> np.ndarray:
@@ -70,7 +70,7 @@ def min_max_normalise(values: np.ndarray) -> np.ndarray:
     lo, hi = float(values.min()), float(values.max())
     if hi - lo < COLLAPSED_RANGE:
         return np.zeros_like(values)
-    return (values - lo) / (hi - lo)
+    return np.asarray((values - lo) / (hi - lo))
 
 
 def planner_map(grid_scores: np.ndarray) -> np.ndarray:

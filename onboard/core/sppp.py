@@ -118,7 +118,7 @@ def _count(c: float) -> float:
 
 # -- scale-free SPPP likelihood and the read-out fit (onboard mode) ------------------------------
 def _sigmoid(z: np.ndarray) -> np.ndarray:
-    return 0.5 * (1.0 + np.tanh(0.5 * z))  # no overflow warnings for large |z|
+    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * z)))  # no overflow warnings for large |z|
 
 
 def visit_table(sample_patches: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

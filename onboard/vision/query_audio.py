@@ -62,7 +62,7 @@ def mel_filters_htk(
     slopes = edges[None, :] - fft_freqs[:, None]
     down = -slopes[:, :-2] / diff[:-1]
     up = slopes[:, 2:] / diff[1:]
-    return np.maximum(0.0, np.minimum(down, up))
+    return np.asarray(np.maximum(0.0, np.minimum(down, up)))
 
 
 _FILTERS = mel_filters_htk()
