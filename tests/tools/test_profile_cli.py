@@ -9,13 +9,16 @@ import pytest
 from onboard.cli import main
 from onboard.tools.profile_cli import _budget_checks
 
+# Width 64: at width 32 the int8 trunk + int8 head fall just under the export's parity gate
+# (min cosine 0.9887 < 0.99 with the 2026-12 onnx/onnxruntime/torch exporter stack) and the export
+# rightly drops int8, which these tests need; at width 64 the same stack gives 0.995-0.997.
 TINY = {
     "image_size": 56,
     "patch_size": 14,
-    "hidden_size": 32,
+    "hidden_size": 64,
     "num_hidden_layers": 2,
     "num_attention_heads": 2,
-    "intermediate_size": 64,
+    "intermediate_size": 128,
     "projection_dim": 512,
 }
 FAST = ["--repeats", "1", "--tiles", "1", "--threads", "1", "--steps", "30", "--positives", "2"]
