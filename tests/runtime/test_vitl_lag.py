@@ -40,9 +40,11 @@ def vitl_bundle(tmp_path_factory):
 
 def test_vitl_mission_loop_lag_while_mlp_scope_tta_runs(tmp_path, vitl_bundle):
     profile = tmp_path / "vitl-cpu.yaml"  # x86-cpu-2 with the fp32 trunk this bundle has
+    # deadline 30 s: this test is about loop lag while updates run, not about the deadline; at 5 s a
+    # slower 2-core machine (ViT-L update 4.4 s mean) dropped 3 of 4 updates as late
     profile.write_text(
         "name: vitl-cpu\nexecution_provider: CPUExecutionProvider\nprecision: fp32\n"
-        "threads: 1\ntta: {period_steps: 8, deadline_s: 5.0, scope: mlp, precision: bf16}\n"
+        "threads: 1\ntta: {period_steps: 8, deadline_s: 30.0, scope: mlp, precision: bf16}\n"
     )
     mission = tmp_path / "mission.yaml"
     mission.write_text(
