@@ -112,9 +112,11 @@ def test_what_held_the_loop_is_named_garbage_collections_are_timed():
 
     report = asyncio.run(scenario())
     assert report["loop_blocked_stacks"], report
-    worst = report["loop_blocked_stacks"][0]
-    assert worst["late_ms"] >= 30.0
-    assert "_hold_the_loop_here" in worst["stack"] or "_burn_cpu" in worst["stack"]
+    # Both stretches are kept; which of them was the longer depends on the machine (the garbage
+    # loop plus the collection can outlast the 120 ms hold), so the hold is found by its name.
+    held = [s for s in report["loop_blocked_stacks"] if "_hold_the_loop_here" in s["stack"]]
+    assert held, report["loop_blocked_stacks"]
+    assert held[0]["late_ms"] >= 30.0
     assert report["gc_collections"] >= 1
     assert report["gc_loop_max_ms"] > 0.0 and report["gc_max_ms"] >= report["gc_loop_max_ms"]
     assert monitor.gc not in gc.callbacks  # removed when the monitor stops
