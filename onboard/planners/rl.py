@@ -171,7 +171,13 @@ class RLPlanner(Planner):
 
     def reset(self, state: EpisodeState, score_map: np.ndarray | None, seed: int = 0) -> None:
         arr = check_map(score_map, state.n)
-        self.session  # noqa: B018 - open (and fail on a missing policy) before the first move
+        nodes = self.session.get_inputs()[0].shape[1]  # open (and fail on a missing policy) first
+        if isinstance(nodes, int) and nodes != state.n * state.n:
+            side = int(round(nodes**0.5))
+            raise ValueError(
+                f"rl policy is for a {side}x{side} grid ({nodes} nodes), this map is "
+                f"{state.n}x{state.n} ({self.path})"
+            )
         if self.reference_quirks:  # the first decision sees a placeholder, the real map comes next
             self._map, self._pending = np.zeros_like(arr), arr
         else:

@@ -42,6 +42,12 @@ def test_missing_policy_fails_at_reset(tmp_path):
         p.reset(st, np.zeros((24, 24)))
 
 
+def test_another_grid_size_fails_at_reset_in_plain_words():
+    st = EpisodeState(targets=[], start=(1, 1), budget=5, n=4, connectivity=8)
+    with pytest.raises(ValueError, match=r"is for a 24x24 grid \(576 nodes\), this map is 4x4"):
+        make_planner("rl").reset(st, np.zeros((4, 4)))
+
+
 @pytest.mark.parametrize("quirks", [False, True])
 def test_never_leaves_the_grid_from_corners_and_edges(tiny_policy, quirks):
     rng = np.random.default_rng(0)
