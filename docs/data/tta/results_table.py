@@ -22,6 +22,7 @@ for f in sys.argv[1:]:
     p, b = s["paired"], s["baseline"]
     det = "perfect" if s.get("detector_recall", 1) == 1 and not s.get("detector_fp_per_step") else (
         f"recall {s['detector_recall']:g}, {s['detector_fp_per_step']:g} FP/step")
-    print(f"| {p['arm']} vs {p['baseline']} | {s['split']} | {s['budget']} | {det} | {p['episodes']} "
+    who = "" if s.get("planner", "is") == "is" else f"{s['planner']}: "  # the IS rows keep their label
+    print(f"| {who}{p['arm']} vs {p['baseline']} | {s['split']} | {s['budget']} | {det} | {p['episodes']} "
           f"| {s['found_pct']:.2f} | {b['found_pct']:.2f} | {ci(p['found_pct'])} | {ci(p['found_pct_bot5'])} "
           f"| {s['rmse_first']:.3f} -> {s['rmse_last']:.3f} | {ci(p['rmse_last'], 3)} |")

@@ -13,9 +13,10 @@ run out384 --split out --budget 384
 run in384 --split in --budget 384
 run det_out384 --split out --budget 384 "${det[@]}"
 # the rl planner's noisy-detector rows (issue 13: "the same rows for the rl planner"), RL_DET=1:
-# rl + TTA with its no-TTA arm on the same episodes; long (2 arms x ~20 min on 2 workers), so resumable
+# rl + TTA with its no-TTA arm on the same episodes; long (2 arms x ~26 min on 2 workers), so resumable
 if [ -n "${RL_DET:-}" ]; then
   run rl_det_out256 --planner rl --split out --budget 256 "${det[@]}" --workers 2 --resume
   run rl_det_out384 --planner rl --split out --budget 384 "${det[@]}" --workers 2 --resume
 fi
 python docs/data/tta/results_table.py "$d"/{out,in,det_out}256.json "$d"/{out,in,det_out}384.json
+[ -z "${RL_DET:-}" ] || python docs/data/tta/results_table.py "$d"/rl_det_out{256,384}.json
