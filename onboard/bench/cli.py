@@ -219,7 +219,9 @@ def run_bench(
             elif backend == "ray":
                 from onboard.bench.ray_backend import run_ray
 
-                workers = run_ray(opts, todo, requested, address, results, lambda n: progress.advance(task, n))
+                workers = run_ray(
+                    opts, todo, requested, address, results, lambda n: progress.advance(task, n)
+                )
             elif workers == 1:
                 _init_worker(opts)
                 for ep in todo:
