@@ -2,7 +2,7 @@
 
     python docs/data/tta/ref_vs_onboard.py      # reads docs/data/tta/seed4000/{,ref_}ROW.csv, paired by index
 """
-import csv, math, sys
+import csv, math
 d = "docs/data/tta/seed4000/"
 def load(f): return {int(r["index"]): r for r in csv.DictReader(open(d + f))}
 for row in ["out256", "in256", "det_out256", "out384", "in384", "det_out384"]:

@@ -22,7 +22,7 @@ run ref_out384 --split out --budget 384 "${ref[@]}"
 run ref_in384 --split in --budget 384 "${ref[@]}"
 run ref_det_out384 --split out --budget 384 "${ref[@]}" "${det[@]}"
 # the rl planner's noisy-detector rows (issue 13: "the same rows for the rl planner"), RL_DET=1:
-# rl + TTA with its no-TTA arm on the same episodes; long (2 arms x ~26 min on 2 workers), so resumable
+# rl + TTA with its no-TTA arm on the same episodes; long (2 arms x 23-38 min on 2 workers, B = 256 and 384), so resumable
 if [ -n "${RL_DET:-}" ]; then
   run rl_det_out256 --planner rl --split out --budget 256 "${det[@]}" --workers 2 --resume
   run rl_det_out384 --planner rl --split out --budget 384 "${det[@]}" --workers 2 --resume
