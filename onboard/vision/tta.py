@@ -64,6 +64,10 @@ LR_SCALE_KEY = "tta_lr_scale"
 # fp32 activations cached at the base weights (TTAEngine._map_bf16); on a CPU with AMX-BF16 those
 # matmuls run ~7x faster than fp32. `searchtta profile` reports the map difference to fp32.
 PRECISIONS = ("fp32", "bf16")
+# The mlp scope's step direction: "sign" is Adam's first step (the reference: every weight moves by
+# lr); "gradient" the gradient's own direction, tensor by tensor, at the sign step's L2 length
+# (`gradient_step`; the onboard mode's, for the perfect sensor: issue 13 rounds 5-6).
+DIRECTIONS = ("sign", "gradient")
 
 
 def bundle_lr_scale(encoder: object, scope: str) -> float:
@@ -94,9 +98,16 @@ class TTAEngine:
         regions: Regions | None = None,
         seed: int = 0,
         precision: str = "fp32",
+        direction: str = "sign",
     ) -> None:
         if scope not in SCOPES:
             raise UserError(f"unknown TTA scope {scope!r}; choose one of {', '.join(SCOPES)}")
+        if direction not in DIRECTIONS or (direction != "sign" and scope != "mlp"):
+            raise UserError(
+                f"TTA step direction {direction!r}: choose one of {', '.join(DIRECTIONS)} "
+                "(other than sign only for scope mlp)"
+            )
+        self.direction = direction
         if precision not in PRECISIONS:
             raise UserError(f"unknown TTA precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
         self.scope = scope
@@ -307,7 +318,7 @@ class TTAEngine:
             for param in self.params:
                 param.grad = None
             loss.backward()  # type: ignore[no-untyped-call]  # torch: Tensor.backward is unannotated
-            steps = first_adam_step(self.params, lr)
+            steps = (gradient_step if self.direction == "gradient" else first_adam_step)(self.params, lr)
             if self.precision == "bf16":  # the two big weights' change, for the bf16 map
                 self._deltas = tuple(st.to(torch.bfloat16) for st in steps[2:5:2] if st is not None)
                 if len(self._deltas) != 2:
@@ -343,6 +354,25 @@ def first_adam_step(
                 continue
             step = g.abs().add_(eps)
             torch.div(g, step, out=step).mul_(-lr)
+            p.add_(step)
+            p.grad = None
+            steps.append(step)
+    return steps
+
+
+def gradient_step(params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8) -> list[torch.Tensor | None]:
+    """The gradient's own direction at the sign step's length, tensor by tensor, in place:
+    p <- p - lr * sqrt(n) * g / |g| for a tensor of n weights (first_adam_step moves each weight
+    by lr, an L2 length of lr * sqrt(n)). The weights that explain the detections move most,
+    instead of every weight alike. Clears the gradients and returns each parameter's step."""
+    steps: list[torch.Tensor | None] = []
+    with torch.no_grad():
+        for p in params:
+            g = p.grad
+            if g is None:
+                steps.append(None)
+                continue
+            step = g * (-lr * g.numel() ** 0.5 / (float(g.norm()) + eps))
             p.add_(step)
             p.grad = None
             steps.append(step)

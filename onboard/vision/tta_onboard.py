@@ -3,11 +3,13 @@
     engine = make_engine(encoder, query, mode="onboard")   # or mode="reference" (onboard/vision/tta.py)
     planner_map = engine.update(samples, step)             # None: rejected, keep the current map
 
-`onboard` (OnboardTTA): the reference step (scope `mlp`), kept only when its map explains every
+`onboard` (OnboardTTA): an SPPP-loss step of scope `mlp` (the gradient's direction for the perfect
+sensor, the reference sign step for a noisy detector), kept only when its map explains every
 sample so far better than the query's map by a margin under the scale-free SPPP likelihood
 (onboard/core/sppp.py; the detector's false-positive floor, gains in report units for
 confidence-weighted counts), with its own margin for a noisy detector and a revert to the
-query's map when a kept map stops explaining the samples. `habitat` (HabitatTTA): one logit
+query's map when a kept map stops explaining the samples; while the step keeps no map, the
+habitat fit below may replace the query's map. `habitat` (HabitatTTA): one logit
 offset per habitat cluster fitted by damped Newton. The bench (onboard/bench/synth_suite.py) and the
 flight (onboard/runtime/assemble.py build_tta) both build their engines with make_engine.
 """
@@ -36,7 +38,7 @@ from onboard.core.sppp import (
 )
 from onboard.errors import UserError
 from onboard.vision.encoder_protocol import PatchEncoder, TorchHeadEncoder
-from onboard.vision.tta import TTAEngine
+from onboard.vision.tta import DIRECTIONS, TTAEngine
 
 # Constants chosen on the tuning seeds 101-102 (docs/tta.md "Protocol"); never on the test seeds.
 HABITAT_REGIONS = 8  # k-means clusters of the tile's patch embeddings, each with its own logit offset
@@ -51,6 +53,13 @@ REVERT_FACTOR = 2.0
 # The line search on the step's length (x the reference lr): the perfect sensor tries three, a noisy
 # detector only the reference step (longer steps there mostly fit the false positives).
 ONBOARD_SCALES = (0.5, 1.0, 2.0)
+# Issue 13 round 6 (docs/data/tta/tuning_round2.txt; tuning seeds 101-104): while the step keeps no map
+# of its own, the habitat fit (HabitatTTA) may replace the query's map; the perfect sensor's step
+# takes the gradient's direction, a noisy detector's the reference sign step (the gradient's
+# direction fits its false positives: round 5).
+HABITAT_FALLBACK = True
+ONBOARD_DIRECTION = "gradient"
+NOISY_DIRECTION = "sign"
 NOISY_SCALES = (1.0,)
 NEWTON_ITERATIONS = 20
 MAX_CANDIDATES = 4  # onboard: at most this many step scales per update (one map regeneration each)
@@ -85,6 +94,7 @@ class UpdateRecord:
     reason: str  # accepted | no_detections | not_better | reverted (onboard: back to the query's map)
     gain: float | None = None  # penalised log-likelihood gain of the fit over the query (nats)
     scale: float | None = None  # onboard mode: the step scale of the best candidate
+    source: str = "step"  # onboard mode: "step" (the encoder step) or "habitat" (its fallback fit)
 
 
 class HabitatTTA:
@@ -164,12 +174,12 @@ class HabitatTTA:
             self._reject(step, "not_better", gain)
             return None
         self.beta = beta
-        self.history.append(UpdateRecord(step, True, "accepted", gain))
+        self.history.append(UpdateRecord(step, True, "accepted", gain, source=self.mode))
         self.last_scores = ScoreMap.from_probabilities(to_grid(self.scores(beta), self.grid))
         return self.last_scores.planner
 
     def _reject(self, step: int, reason: str, gain: float | None = None) -> None:
-        self.history.append(UpdateRecord(step, False, reason, gain))
+        self.history.append(UpdateRecord(step, False, reason, gain, source=self.mode))
 
     def warm_up(self, cell: tuple[int, int]) -> None:
         """One real fit on a single detection at `cell`, then back to the query's map (see
@@ -207,7 +217,12 @@ class OnboardTTA:
     no longer explains the samples so far by `revert_factor` x the margin, the query's own map
     comes back ("reverted"). `keep_better`: a new map must also beat the kept one. The perfect
     sensor searches `scales`, a noisy detector `noisy_scales` (a longer step mostly fits false
-    positives there). Defaults: docs/tta.md "Tuning" (issue 13 round 2; tuning seeds only).
+    positives there). The perfect sensor's step takes `direction` (default for scope mlp: the
+    gradient's own direction, `gradient_step`), a noisy detector's `noisy_direction` (the
+    reference sign step). While the step keeps no map of its own, `fallback` (HabitatTTA: one
+    logit offset per habitat cluster) fits the same samples and its map, when it passes its own
+    margin, replaces the query's. Defaults: docs/tta.md "Tuning" (issue 13 rounds 2 and 6; tuning
+    seeds only).
     """
 
     mode = "onboard"
@@ -227,6 +242,9 @@ class OnboardTTA:
         noisy_min_gain: float | None = NOISY_MIN_GAIN,
         keep_better: bool = False,
         noisy_scales: Sequence[float] = NOISY_SCALES,
+        fallback: HabitatTTA | None = None,
+        direction: str | None = None,
+        noisy_direction: str = NOISY_DIRECTION,
     ) -> None:
         if min_gain < 0 or fp_per_step < 0 or move_cost < 0:
             raise UserError("onboard TTA needs min_gain >= 0, fp_per_step >= 0 and move_cost >= 0")
@@ -237,6 +255,16 @@ class OnboardTTA:
             raise UserError(
                 f"unknown onboard TTA likelihood {likelihood!r}; choose one of {', '.join(LIKELIHOODS)}"
             )
+        if direction is None:  # the gradient's direction is the mlp scope's; other scopes step by Adam
+            direction = ONBOARD_DIRECTION if engine.scope == "mlp" else "sign"
+        for d in (direction, noisy_direction):
+            if d not in DIRECTIONS:
+                raise UserError(
+                    f"unknown onboard TTA step direction {d!r}; choose one of {', '.join(DIRECTIONS)}"
+                )
+        if engine.scope != "mlp" and "gradient" in (direction, noisy_direction):
+            raise UserError(f"onboard TTA's gradient direction needs scope mlp, not {engine.scope!r}")
+        self.direction, self.noisy_direction = direction, noisy_direction
         self.engine, self.grid = engine, int(engine.grid)
         self.p0 = np.asarray(base_probabilities, dtype=np.float64).reshape(-1)
         if self.p0.size != self.grid * self.grid or not np.all(np.isfinite(self.p0)):
@@ -248,8 +276,15 @@ class OnboardTTA:
         self.revert_factor = None if revert_factor is None else float(revert_factor)
         self.noisy_min_gain = None if noisy_min_gain is None else float(noisy_min_gain)
         self.keep_better = bool(keep_better)
+        if fallback is not None and fallback.grid != self.grid:
+            raise UserError(
+                f"onboard TTA's habitat fallback is {fallback.grid}x{fallback.grid}, not {self.grid}"
+            )
+        self.fallback = fallback
         self.history: list[UpdateRecord] = []
-        self.last_scores: ScoreMap | None = None
+        self.last_scores: ScoreMap | None = (
+            None  # the step's map kept now (None: the query's or the fallback's)
+        )
 
     def gain(self, p: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> float:
         """Log-likelihood of the samples under patch scores p minus under the query's (nats, in
@@ -267,12 +302,24 @@ class OnboardTTA:
         return ll / unit
 
     def update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
+        """A new planner map, or None (rejected: the current map stays). The encoder step first;
+        while no map of its own is kept, the habitat `fallback` (if any) fits the same samples, and
+        its record follows the step's in `history`."""
+        new_map = self._step_update(samples, step)
+        if new_map is not None or self.last_scores is not None or self.fallback is None:
+            return new_map  # the step's new map or its revert, or the step's kept map stays
+        fallback_map = self.fallback.update(samples, step)
+        self.history.append(self.fallback.history[-1])
+        return fallback_map
+
+    def _step_update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         idx, counts = sample_indices(samples, self.grid)
         if idx.size == 0:
             raise ValueError("TTA update needs at least one sample")
         if not counts.sum() > 0:  # no detections: nothing to explain, and the step would only lower
             self.history.append(UpdateRecord(step, False, "no_detections"))
             return None
+        self.engine.direction = self.noisy_direction if self.noisy(counts) else self.direction
         self.engine.update(samples, step)
         stepped = self.engine.last_scores
         assert stepped is not None  # set by every TTAEngine.update
@@ -307,11 +354,13 @@ class OnboardTTA:
         if self.history:
             raise RuntimeError("OnboardTTA.warm_up runs before the first update")
         try:
-            self.update([(cell, 1)], 0)
+            self._step_update([(cell, 1)], 0)
         finally:
             self.history.clear()
             self.last_scores = None
             self.engine.restore_base()
+        if self.fallback is not None:
+            self.fallback.warm_up(cell)
 
     def margin(self, counts: np.ndarray) -> float:
         """The acceptance margin (nats): `noisy_min_gain` for a detector that is not the perfect
@@ -351,6 +400,7 @@ def make_engine(
     query: np.ndarray,
     mode: str = DEFAULT_TTA_MODE,
     fp_per_step: float = 0.0,
+    habitat_fallback: bool = HABITAT_FALLBACK,
     **reference: Any,
 ) -> TTAEngine | OnboardTTA | HabitatTTA:
     """The TTA engine of a mode; the bench and the flight both build theirs here.
@@ -361,7 +411,8 @@ def make_engine(
     given, else `head`), lr_scale (default: the bundle's stated scale for the scope; 1, the
     paper's schedule exactly, for a bundle that states none, such as an exported Search-TTA
     encoder), last_k, full_model, pixels, regions, seed, precision.
-    onboard: the same reference engine inside OnboardTTA's acceptance test (default scope `mlp`).
+    onboard: the same reference engine inside OnboardTTA's acceptance test (default scope `mlp`),
+    with HabitatTTA as its fallback unless `habitat_fallback` is False.
     habitat: HabitatTTA with the detector's false-positive rate (the reference keywords do not
     apply to it and are ignored)."""
     if mode not in TTA_MODES:
@@ -375,4 +426,5 @@ def make_engine(
     if mode == "reference":
         return engine
     base = ScoreMap.from_embeddings(encoder.patch_embeddings(), query, encoder.grid, encoder.logit_scale)
-    return OnboardTTA(engine, base.probabilities, fp_per_step=fp_per_step)
+    fallback = HabitatTTA(encoder, query, fp_per_step=fp_per_step) if habitat_fallback else None
+    return OnboardTTA(engine, base.probabilities, fp_per_step=fp_per_step, fallback=fallback)

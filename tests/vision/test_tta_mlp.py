@@ -108,6 +108,39 @@ def test_first_adam_step_is_torchs():
     assert all(t.grad is None for t in ours)
 
 
+def test_gradient_step_has_the_sign_steps_length_and_the_gradients_direction():
+    from onboard.vision.tta import first_adam_step, gradient_step
+
+    gen = torch.Generator().manual_seed(1)
+    grads = [torch.randn(5, 7, generator=gen) * 10, torch.randn(3, generator=gen) * 1e-3]
+    grads[0][0, 0] = 50.0  # one weight explains most: it moves most
+    signed, steep = ([torch.zeros(g.shape) for g in grads] for _ in range(2))
+    for ts in (signed, steep):
+        for t, g in zip(ts, grads, strict=True):
+            t.grad = g.clone()
+    a, b = first_adam_step(signed, 3e-3), gradient_step(steep, 3e-3)
+    for s_, g_, g in zip(a, b, grads, strict=True):
+        assert s_ is not None and g_ is not None
+        assert float(g_.norm()) == pytest.approx(float(s_.norm()), rel=1e-4)  # lr * sqrt(n) per tensor
+        cos = float((g_ * -g).sum() / (g_.norm() * g.norm()))
+        assert cos == pytest.approx(1.0, abs=1e-6)  # straight down the gradient
+    assert float(b[0].abs().max()) > 3 * float(a[0].abs().max())  # not every weight alike
+    assert all(t.grad is None for t in steep)
+
+
+def test_the_step_direction_is_checked(encoder):
+    assert TTAEngine(encoder, QUERY, scope="mlp", regions=REGIONS).direction == "sign"  # the reference
+    with pytest.raises(Exception, match="direction"):
+        TTAEngine(encoder, QUERY, scope="mlp", regions=REGIONS, direction="newton")
+    with pytest.raises(Exception, match="only for scope mlp"):
+        TTAEngine(encoder, QUERY, scope="head", regions=REGIONS, direction="gradient")
+    signed = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=3000, regions=REGIONS)
+    steep = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=3000, regions=REGIONS, direction="gradient")
+    signed.update(SAMPLES, 100), steep.update(SAMPLES, 100)
+    for a, b in zip(signed.last_step(), steep.last_step(), strict=True):
+        assert float(a.norm()) == pytest.approx(float(b.norm()), rel=1e-4) and not torch.allclose(a, b)
+
+
 def test_bf16_map_is_close_to_fp32_and_the_step_is_the_same(encoder):
     f32 = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=3000, regions=REGIONS)
     b16 = TTAEngine(encoder, QUERY, scope="mlp", lr_scale=3000, regions=REGIONS, precision="bf16")

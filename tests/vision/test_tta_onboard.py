@@ -13,7 +13,9 @@ from onboard.vision.bundle import load_bundle
 from onboard.vision.encoder import SatelliteEncoder
 from onboard.vision.tta import TTAEngine
 from onboard.vision.tta_onboard import (
+    HABITAT_FALLBACK,
     NOISY_MIN_GAIN,
+    ONBOARD_DIRECTION,
     ONBOARD_MIN_GAIN,
     ONBOARD_SCALES,
     HabitatTTA,
@@ -152,10 +154,11 @@ def test_onboard_keeps_the_reference_map_only_when_it_explains_the_detections():
     ep, enc, samples = _missed_habitat_samples()
     reference = make_engine(enc, ep.query, mode="reference", scope="mlp").update(samples, 120)
     onboard = make_engine(enc, ep.query, mode="onboard")
+    onboard.direction = "sign"  # the reference's step (the perfect sensor's default is the gradient's)
     kept = onboard.update(samples, 120)
     assert kept is not None and onboard.history[-1].accepted and onboard.history[-1].gain >= onboard.min_gain
     np.testing.assert_allclose(kept, reference)
-    strict = make_engine(enc, ep.query, mode="onboard")
+    strict = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False)
     strict.min_gain = onboard.history[-1].gain + 1.0
     assert strict.update(samples, 120) is None and strict.history[-1].reason == "not_better"
 
@@ -233,7 +236,7 @@ def test_the_line_search_keeps_the_scale_that_explains_the_samples_best():
         kept, rescaled_scores(eng.engine, steps, eng.history[-1].scale).planner, atol=1e-6
     )
     # a cost per unit of scale makes a shorter step win when the gains are close
-    costly = make_engine(enc, ep.query, mode="onboard")
+    costly = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False)
     costly.scales, costly.move_cost = eng.scales, 1e3
     costly.min_gain = 0.0
     costly.update(samples, 120)
@@ -299,7 +302,7 @@ def test_a_noisy_detector_has_its_own_margin():
     ep, enc, samples = _missed_habitat_samples()
     weighted = [(c, 0.7 * k) for c, k in samples]
     for noisy in (None, 0.0):
-        eng = make_engine(enc, ep.query, mode="onboard")
+        eng = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False)
         eng.min_gain, eng.noisy_min_gain, eng.revert_factor = 1e9, noisy, None
         assert eng.margin(np.array([0.0, 1.0])) == 1e9
         assert eng.margin(np.array([0.0, 0.7])) == (1e9 if noisy is None else 0.0)
@@ -313,7 +316,7 @@ def test_a_noisy_detector_has_its_own_margin():
 def test_a_noisy_detector_takes_the_reference_step_only():
     """The perfect sensor searches ONBOARD_SCALES; confidence-weighted counts only the 1x step."""
     ep, enc, samples = _missed_habitat_samples()
-    eng = make_engine(enc, ep.query, mode="onboard")
+    eng = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False)
     assert eng.scales == ONBOARD_SCALES and eng.noisy_scales == (1.0,)
     calls = []
     real = tta_onboard.rescaled_scores
@@ -325,6 +328,62 @@ def test_a_noisy_detector_takes_the_reference_step_only():
         assert sorted(calls) == [t for t in ONBOARD_SCALES if t != 1.0]
     finally:
         tta_onboard.rescaled_scores = real
+
+
+def test_the_habitat_fallback_maps_only_while_the_step_keeps_no_map():
+    """Issue 13 round 6: when the step is rejected and keeps no map of its own, the habitat fit of
+    the same samples may replace the query's map (its record follows the step's); once the step
+    keeps a map, the fallback is not consulted."""
+    ep, enc, samples = _missed_habitat_samples()
+    eng = make_engine(enc, ep.query, mode="onboard", habitat_fallback=True)
+    assert isinstance(eng.fallback, HabitatTTA)
+    eng.min_gain = 1e9  # no step can be accepted
+    got = eng.update(samples, 120)
+    alone = HabitatTTA(enc, ep.query).update(samples, 120)
+    assert got is not None and alone is not None
+    np.testing.assert_array_equal(got, alone)
+    step, fit = eng.history[-2:]
+    assert (step.source, step.reason, step.accepted) == ("step", "not_better", False)
+    assert (fit.source, fit.reason, fit.accepted) == ("habitat", "accepted", True) and eng.last_scores is None
+    eng.min_gain = ONBOARD_MIN_GAIN  # the step is accepted: its map, the fallback not asked
+    fits = len(eng.fallback.history)
+    assert eng.update(samples, 140) is not None and eng.history[-1].source == "step"
+    assert eng.last_scores is not None and len(eng.fallback.history) == fits
+    eng.min_gain, eng.revert_factor = 1e9, None  # rejected, no revert: the step's kept map stays, not asked
+    assert eng.update(samples, 160) is None and len(eng.fallback.history) == fits
+    off = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False)
+    off.min_gain = 1e9
+    assert off.fallback is None and off.update(samples, 120) is None
+
+
+def test_the_perfect_sensor_steps_down_the_gradient_and_a_noisy_detector_by_sign():
+    """Issue 13 rounds 5-6: the onboard mode's step takes the gradient's direction for the perfect
+    sensor's counts and the reference sign step for confidence-weighted counts; other scopes step by
+    Adam, and a bad direction is one clear error."""
+    ep, enc, samples = _missed_habitat_samples()
+    eng = make_engine(enc, ep.query, mode="onboard")
+    assert (eng.direction, eng.noisy_direction) == (ONBOARD_DIRECTION, "sign") == ("gradient", "sign")
+    eng.update(samples, 120)
+    assert eng.engine.direction == "gradient"
+    eng.update([(c, 0.7 * k) for c, k in samples], 120)
+    assert eng.engine.direction == "sign"
+    ref = make_engine(enc, ep.query, mode="reference", scope="head")
+    assert OnboardTTA(ref, np.zeros(576)).direction == "sign"
+    with pytest.raises(UserError, match="needs scope mlp"):
+        OnboardTTA(ref, np.zeros(576), direction="gradient")
+    with pytest.raises(UserError, match="unknown onboard TTA step direction"):
+        OnboardTTA(eng.engine, np.zeros(576), noisy_direction="newton")
+
+
+def test_the_default_onboard_engine_has_the_fallback_as_stated(encoder):
+    assert (
+        make_engine(encoder, QUERY, mode="onboard", regions=REGIONS).fallback is not None
+    ) == HABITAT_FALLBACK
+    ref = make_engine(encoder, QUERY, mode="reference", regions=REGIONS)
+    wrong = HabitatTTA(encoder, QUERY, regions=3)
+    wrong.grid = 8
+    with pytest.raises(UserError, match="habitat fallback is 8x8"):
+        OnboardTTA(ref, np.zeros(16), fallback=wrong)
 
 
 def test_a_rescaled_step_at_bf16_matches_the_engines_own_map(encoder):

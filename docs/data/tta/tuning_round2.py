@@ -38,6 +38,10 @@ def main() -> None:
             params[k] = v
     recall, fp = float(params.pop("recall", 1.0)), float(params.pop("fp", 0.0))
     direction = str(params.pop("direction", "sign"))  # round 5: the step's direction (see steepest_step)
+    max_move = params.pop("max_move", None)  # round 6: a trust region on the planner map (see gain below)
+    hybrid = int(params.pop("hybrid", 0))  # round 6: make_engine's habitat_fallback (0: F, the round-2 default)
+    hab_gain = float(params.pop("hab_gain", 1.0))  # the fallback's margin (nats)
+    budget = int(params.pop("budget", 256))  # round 6: B = 384 too (file names gain _b384)
     import torch
 
     torch.set_num_threads(1)
@@ -49,14 +53,18 @@ def main() -> None:
     engines: list = []
 
     def me(encoder, query, mode="onboard", **kw):  # the arm's keywords reach OnboardTTA
-        eng = orig(encoder, query, mode=mode, **kw)
+        eng = orig(encoder, query, mode=mode, habitat_fallback=bool(hybrid), **kw)
+        if hasattr(eng, "direction"):  # the onboard engine: sign (F, rounds 2-4) unless direction=gradt
+            eng.direction = "gradient" if direction == "gradt" else "sign"
         for k, v in params.items():
             setattr(eng, k, tuple(float(t) for t in str(v).split(",")) if k == "scales" else v)
         engines.append(eng)
+        if getattr(eng, "fallback", None) is not None:
+            eng.fallback.min_gain = hab_gain
         return eng
 
     TO.make_engine = me
-    if direction != "sign":
+    if direction == "grad":  # round 5's all-tensor variant (gradt is the package's gradient_step now)
         import onboard.vision.tta as TT
 
         def steepest_step(params_, lr, eps=1e-8):  # round 5: the gradient's own direction, not its sign
@@ -90,12 +98,33 @@ def main() -> None:
             flat = np.full_like(self.p0, float(self.p0.mean()))
             q = -TO.likelihood_gain(flat, self.p0, idx, counts, phi) / TO.report_weight(counts)
         self.query_vs_flat = getattr(self, "query_vs_flat", []) + [q]
-        return orig_update(self, samples, step)
+        out = orig_update(self, samples, step)
+        h = self.history[-1]
+        if h.reason == "accepted" and self.last_scores is not None:  # round 6: the kept map's move
+            self.moves = getattr(self, "moves", {})
+            self.moves[len(self.history) - 1] = self.move(self.last_scores.probabilities.reshape(-1))
+        return out
 
     TO.OnboardTTA.update = update
+    from onboard.core.metrics import rmse
+    from onboard.core.scoremap import planner_map
+
+    def move(self, p):  # round 6: how far a map moves the planner map from the query's (RMSE, the metric's units)
+        if getattr(self, "_q_planner", None) is None:
+            self._q_planner = planner_map(TO.to_grid(self.p0, self.grid))
+        return rmse(planner_map(TO.to_grid(np.asarray(p), self.grid)), self._q_planner)
+
+    TO.OnboardTTA.move = move
+    if max_move is not None:
+        orig_gain = TO.OnboardTTA.gain
+
+        def gain(self, p, idx, counts):  # a candidate beyond the trust region is never kept
+            return orig_gain(self, p, idx, counts) if self.move(p) <= max_move else -np.inf
+
+        TO.OnboardTTA.gain = gain
     extra = {"tta_mode": "onboard", "detector_recall": recall, "detector_fp_rate": fp}
-    opts = BenchOptions("synth", split, "is", 256, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
-    det = f"r{recall:g}_fp{fp:g}"
+    opts = BenchOptions("synth", split, "is", budget, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
+    det = f"r{recall:g}_fp{fp:g}" + ("" if budget == 256 else f"_b{budget}")
     tag = f"{split}_{seed}_{n}_{det}_{arm}"
     t = time.time()
     res = []
@@ -105,8 +134,11 @@ def main() -> None:
         res.append((m.found_frac, m.rmse_first, m.rmse_last))
         for e in engines:
             qs = getattr(e, "query_vs_flat", [])
+            mv = getattr(e, "moves", {})
             for j, h in enumerate(getattr(e, "history", [])):
-                records.append((i, h.step, int(h.accepted), h.reason, h.gain, h.scale, qs[j] if j < len(qs) else None))
+                records.append(
+                    (i, h.step, int(h.accepted), h.reason, h.gain, h.scale, qs[j] if j < len(qs) else None, mv.get(j))
+                )
         engines.clear()
     r = np.array(res, dtype=float)
     OUT.mkdir(exist_ok=True)
