@@ -7,8 +7,11 @@ any other ARM is a label: the onboard engine is OnboardTTA(**k=v) built by make_
 code path (so the arm is exactly what `searchtta bench --tta` would fly with those keywords).
 Per-episode (found_frac, rmse_first, rmse_last) go to /tmp/t13/*.npy; the paired difference
 against `none` is printed. Every update's record (episode, step, accepted, reason, gain, scale,
-and how much better the query's map explains the samples than a flat map, nats) goes to
-/tmp/t13/*.updates.json (round 4).
+and how much better the query's map explains the samples than a flat map, nats; round 6: the kept
+map's planner-map RMSE to the query's) goes to /tmp/t13/*.updates.json (round 4).
+Round 6 keys: hybrid=1 (make_engine's habitat_fallback), hab_gain=X (the fallback's margin),
+direction=gradt (the gradient's direction; sign otherwise, as F), max_move=X (a trust region on
+the planner map), budget=384 (file names gain _b384).
 """
 import json
 import os
