@@ -1,13 +1,14 @@
-"""Reference minus onboard per episode on test seed 4000 (found % points, last-map RMSE; 95 % CI, normal approx.).
+"""Reference minus onboard per episode on a test seed (found % points, last-map RMSE; 95 % CI, normal approx.).
 
-    python docs/data/tta/ref_vs_onboard.py      # reads docs/data/tta/seed4000/{,ref_}ROW.csv, paired by index
+    python docs/data/tta/ref_vs_onboard.py [DIR]   # reads DIR/{,ref_}ROW.csv (default docs/data/tta/seed4000), paired by index
 """
 import csv
+import sys
 from pathlib import Path
 
 from onboard.bench.paired import mean_ci
 
-d = Path("docs/data/tta/seed4000")
+d = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/data/tta/seed4000")
 
 
 def load(name):
