@@ -262,12 +262,14 @@ def build_tta(
 
         def __call__(self, samples: list[Sample], step: int) -> UpdateResult:
             torch.set_num_threads(profile.threads)  # in the worker thread: the profile's compute share
-            new_map = engine.update(samples, step)
             history: list[UpdateRecord] | None = getattr(engine, "history", None)  # onboard, habitat
-            last = history[-1] if history else None
-            gain: dict[str, float | None] = {
-                "gain_nats": None if last is None or last.gain is None else round(last.gain, 3)
-            }
+            before = len(history) if history is not None else 0
+            new_map = engine.update(samples, step)
+            records = history[before:] if history is not None else []
+            last = records[-1] if records else None
+            gain: dict[str, float | None] = {"gain_nats": _nats(records[0] if records else None)}
+            if len(records) > 1 and last is not None and last.source == "habitat":
+                gain["habitat_gain_nats"] = _nats(last)  # the onboard step's fallback fitted too
             if new_map is None:  # the onboard mode rejected it: say why in the event log
                 # only the onboard and habitat engines reject (TTAEngine.update always returns a map)
                 assert last is not None
@@ -282,6 +284,10 @@ def build_tta(
             engine.warm_up(cell)
 
     return TTAUpdate()
+
+
+def _nats(record: UpdateRecord | None) -> float | None:
+    return None if record is None or record.gain is None else round(record.gain, 3)
 
 
 def make_vehicle(

@@ -100,21 +100,28 @@ def test_build_tta_tells_accepted_rejected_and_reverted_updates_apart(monkeypatc
     class Engine:  # what OnboardTTA hands back, one update per record
         def __init__(self):
             self.history: list[UpdateRecord] = []
+            step, habitat = (
+                UpdateRecord(4, False, "not_better", 0.3),
+                UpdateRecord(4, False, "not_better", 0.6),
+            )
+            habitat.source = "habitat"
             self.plan = [
-                (UpdateRecord(1, True, "accepted", 2.5), new_map),
-                (UpdateRecord(2, False, "not_better", 0.2), None),
-                (UpdateRecord(3, True, "reverted", 0.4), new_map),
+                ([UpdateRecord(1, True, "accepted", 2.5)], new_map),
+                ([UpdateRecord(2, False, "not_better", 0.2)], None),
+                ([UpdateRecord(3, True, "reverted", 0.4)], new_map),
+                ([step, habitat], None),  # the step rejected, then its habitat fallback too
             ]
 
         def update(self, samples, step):
-            record, result = self.plan.pop(0)
-            self.history.append(record)
+            records, result = self.plan.pop(0)
+            self.history.extend(records)
             return result
 
     monkeypatch.setattr(tta_onboard, "make_engine", lambda *a, **k: Engine())
     update = build_tta(None, np.zeros(4), load_profile("x86-cpu-2"))  # type: ignore[arg-type]
-    accepted, rejected, reverted = (update([], s) for s in (1, 2, 3))
+    accepted, rejected, reverted, both = (update([], s) for s in (1, 2, 3, 4))
     assert accepted is new_map
     assert rejected == Rejected("not_better", {"gain_nats": 0.2})
+    assert both == Rejected("not_better", {"gain_nats": 0.3, "habitat_gain_nats": 0.6})
     assert isinstance(reverted, Reverted) and reverted.planner_map is new_map
     assert reverted.detail == {"gain_nats": 0.4}
