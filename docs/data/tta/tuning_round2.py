@@ -45,6 +45,7 @@ def main() -> None:
     hybrid = int(params.pop("hybrid", 0))  # round 6: make_engine's habitat_fallback (0: F, the round-2 default)
     hab_gain = float(params.pop("hab_gain", 1.0))  # the fallback's margin (nats)
     budget = int(params.pop("budget", 256))  # round 6: B = 384 too (file names gain _b384)
+    hab_lower = int(params.pop("hab_lower", 0))  # round 7: the fallback may only lower habitats (beta <= 0)
     import torch
 
     torch.set_num_threads(1)
@@ -67,6 +68,18 @@ def main() -> None:
         return eng
 
     TO.make_engine = me
+    if hab_lower:
+        from onboard.core.sppp import readout_objective
+
+        orig_fit = TO.fit_readout
+
+        def fit_lower(z0, basis, visits, counts, phi, precision, iterations=20):  # projected onto beta <= 0
+            beta, _ = orig_fit(z0, basis, visits, counts, phi, precision, iterations)
+            beta = np.minimum(beta, 0.0)
+            start = readout_objective(np.zeros_like(beta), z0, basis, visits, counts, phi, precision)[0]
+            return beta, start - readout_objective(beta, z0, basis, visits, counts, phi, precision)[0]
+
+        TO.fit_readout = fit_lower
     if direction == "grad":  # round 5's all-tensor variant (gradt is the package's gradient_step now)
         import onboard.vision.tta as TT
 
