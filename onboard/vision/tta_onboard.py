@@ -282,9 +282,8 @@ class OnboardTTA:
             )
         self.fallback = fallback
         self.history: list[UpdateRecord] = []
-        self.last_scores: ScoreMap | None = (
-            None  # the step's map kept now (None: the query's or the fallback's)
-        )
+        # the step's map kept now (None: the query's map, or the fallback's)
+        self.last_scores: ScoreMap | None = None
 
     def gain(self, p: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> float:
         """Log-likelihood of the samples under patch scores p minus under the query's (nats, in
