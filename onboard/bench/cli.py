@@ -50,6 +50,17 @@ examples:
 """
 
 
+def journal_options(opts: BenchOptions) -> dict[str, Any]:
+    """An arm's options as its journal keys them: with TTA also the TTA rule's constants, so a
+    journal written under other constants is never resumed as if it were this rule's."""
+    out = asdict(opts)
+    if opts.tta:
+        from onboard.vision.tta_onboard import rule_constants
+
+        out["tta_rule"] = rule_constants()
+    return out
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "bench",
@@ -192,7 +203,7 @@ def run_bench(
     if resume and json_path is None:
         raise UserError("--resume continues the run journaled beside --json PATH: give --json")
     results: dict[int, EpisodeMetrics] = {}
-    journal = None if json_path is None else Journal(json_path, asdict(opts))
+    journal = None if json_path is None else Journal(json_path, journal_options(opts))
     if journal is not None:
         if journal.exists() and not resume:
             raise UserError(
@@ -315,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         if json_path is not None:
-            journal = Journal(json_path, asdict(opts))
+            journal = Journal(json_path, journal_options(opts))
             print(
                 f"searchtta bench: {len(journal.load())} finished episodes kept in {journal.path}; "
                 "the same command with --resume flies the rest",
@@ -350,9 +361,9 @@ def run(args: argparse.Namespace) -> int:
             writer.writeheader()
             writer.writerows(rows)
         console.print(f"wrote {path} and {csv_path}")
-        Journal(path, asdict(opts)).remove()  # the run is on disk: its journals are done
+        Journal(path, journal_options(opts)).remove()  # the run is on disk: its journals are done
         if args.baseline:
             from onboard.bench.paired import baseline_options
 
-            Journal(path, asdict(baseline_options(opts, args.baseline))).remove()
+            Journal(path, journal_options(baseline_options(opts, args.baseline))).remove()
     return 0

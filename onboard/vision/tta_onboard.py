@@ -394,6 +394,22 @@ def report_weight(counts: np.ndarray) -> float:
     return float(positive.mean())
 
 
+def rule_constants() -> dict[str, Any]:
+    """The onboard and habitat modes' constants, for the bench journal: a journal resumes only the
+    episodes flown under the same rule (onboard/bench/cli.py `journal_options`)."""
+    return {
+        "onboard_min_gain": ONBOARD_MIN_GAIN,
+        "noisy_min_gain": NOISY_MIN_GAIN,
+        "revert_factor": REVERT_FACTOR,
+        "scales": list(ONBOARD_SCALES),
+        "noisy_scales": list(NOISY_SCALES),
+        "habitat_fallback": HABITAT_FALLBACK,
+        "direction": ONBOARD_DIRECTION,
+        "noisy_direction": NOISY_DIRECTION,
+        "habitat": [HABITAT_REGIONS, PRIOR_PRECISION, MIN_GAIN_NATS],
+    }
+
+
 def make_engine(
     encoder: TorchHeadEncoder,
     query: np.ndarray,

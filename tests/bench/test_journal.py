@@ -86,3 +86,22 @@ def test_other_options_keep_their_own_journal_and_resume_needs_json(tmp_path, ca
         a.load()
     assert main([*ARGV, "--resume"]) == 2
     assert "give --json" in capsys.readouterr().err
+
+
+def test_a_tta_journal_is_keyed_by_the_tta_rule_too(monkeypatch):
+    """A journal of a TTA arm names the onboard rule's constants, so episodes flown under another
+    default are never resumed as this one's; an arm without TTA does not depend on them."""
+    from dataclasses import replace
+
+    import onboard.vision.tta_onboard as tta_onboard
+    from onboard.bench.journal import options_key
+    from onboard.bench.suites import BenchOptions
+
+    plain = BenchOptions("synth", "out", "is", 16, seed=3)
+    tta = replace(plain, tta=True, tta_scope="mlp")
+    before = {o.tta: options_key(bench_cli.journal_options(o)) for o in (plain, tta)}
+    assert bench_cli.journal_options(tta)["tta_rule"] == tta_onboard.rule_constants()
+    assert "tta_rule" not in bench_cli.journal_options(plain)
+    monkeypatch.setattr(tta_onboard, "HABITAT_FALLBACK", not tta_onboard.HABITAT_FALLBACK)
+    after = {o.tta: options_key(bench_cli.journal_options(o)) for o in (plain, tta)}
+    assert after[False] == before[False] and after[True] != before[True]
