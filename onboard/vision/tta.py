@@ -102,11 +102,7 @@ class TTAEngine:
     ) -> None:
         if scope not in SCOPES:
             raise UserError(f"unknown TTA scope {scope!r}; choose one of {', '.join(SCOPES)}")
-        if direction not in DIRECTIONS or (direction != "sign" and scope != "mlp"):
-            raise UserError(
-                f"TTA step direction {direction!r}: choose one of {', '.join(DIRECTIONS)} "
-                "(other than sign only for scope mlp)"
-            )
+        check_direction(direction, scope)
         self.direction = direction
         if precision not in PRECISIONS:
             raise UserError(f"unknown TTA precision {precision!r}; choose one of {', '.join(PRECISIONS)}")
@@ -345,19 +341,12 @@ def first_adam_step(
     projection, 9 M parameters, two zero-filled 36 MB moment buffers per update are saved).
     Equal to torch's step to rounding (tests/vision/test_tta_mlp.py). Clears the gradients and
     returns each parameter's step (None where it had no gradient)."""
-    steps: list[torch.Tensor | None] = []
-    with torch.no_grad():
-        for p in params:
-            g = p.grad
-            if g is None:
-                steps.append(None)
-                continue
-            step = g.abs().add_(eps)
-            torch.div(g, step, out=step).mul_(-lr)
-            p.add_(step)
-            p.grad = None
-            steps.append(step)
-    return steps
+
+    def sign_step(g: torch.Tensor) -> torch.Tensor:
+        step = g.abs().add_(eps)
+        return torch.div(g, step, out=step).mul_(-lr)
+
+    return _step_each(params, sign_step)
 
 
 def gradient_step(params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8) -> list[torch.Tensor | None]:
@@ -365,6 +354,14 @@ def gradient_step(params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8) 
     p <- p - lr * sqrt(n) * g / |g| for a tensor of n weights (first_adam_step moves each weight
     by lr, an L2 length of lr * sqrt(n)). The weights that explain the detections move most,
     instead of every weight alike. Clears the gradients and returns each parameter's step."""
+    return _step_each(params, lambda g: g * (-lr * g.numel() ** 0.5 / (float(g.norm()) + eps)))
+
+
+def _step_each(
+    params: Sequence[torch.Tensor], step_of: Callable[[torch.Tensor], torch.Tensor]
+) -> list[torch.Tensor | None]:
+    """Add step_of(gradient) to each parameter that has a gradient, in place, clear the gradients;
+    the steps (None where a parameter had no gradient)."""
     steps: list[torch.Tensor | None] = []
     with torch.no_grad():
         for p in params:
@@ -372,8 +369,19 @@ def gradient_step(params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8) 
             if g is None:
                 steps.append(None)
                 continue
-            step = g * (-lr * g.numel() ** 0.5 / (float(g.norm()) + eps))
+            step = step_of(g)
             p.add_(step)
             p.grad = None
             steps.append(step)
     return steps
+
+
+def check_direction(direction: str, scope: str, who: str = "TTA") -> None:
+    """One clear error for a step direction that is unknown or needs scope mlp (TTAEngine, OnboardTTA)."""
+    if direction not in DIRECTIONS:
+        raise UserError(f"unknown {who} step direction {direction!r}; choose one of {', '.join(DIRECTIONS)}")
+    if direction != "sign" and scope != "mlp":
+        raise UserError(
+            f"{who} step direction {direction!r} needs scope mlp, not {scope!r} "
+            "(a direction other than sign is only for scope mlp)"
+        )

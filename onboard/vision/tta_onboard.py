@@ -38,7 +38,7 @@ from onboard.core.sppp import (
 )
 from onboard.errors import UserError
 from onboard.vision.encoder_protocol import PatchEncoder, TorchHeadEncoder
-from onboard.vision.tta import DIRECTIONS, TTAEngine
+from onboard.vision.tta import TTAEngine, check_direction
 
 # Constants chosen on the tuning seeds 101-102 (docs/tta.md "Protocol"); never on the test seeds.
 HABITAT_REGIONS = 8  # k-means clusters of the tile's patch embeddings, each with its own logit offset
@@ -258,12 +258,7 @@ class OnboardTTA:
         if direction is None:  # the gradient's direction is the mlp scope's; other scopes step by Adam
             direction = ONBOARD_DIRECTION if engine.scope == "mlp" else "sign"
         for d in (direction, noisy_direction):
-            if d not in DIRECTIONS:
-                raise UserError(
-                    f"unknown onboard TTA step direction {d!r}; choose one of {', '.join(DIRECTIONS)}"
-                )
-        if engine.scope != "mlp" and "gradient" in (direction, noisy_direction):
-            raise UserError(f"onboard TTA's gradient direction needs scope mlp, not {engine.scope!r}")
+            check_direction(d, engine.scope, "onboard TTA")
         self.direction, self.noisy_direction = direction, noisy_direction
         self.engine, self.grid = engine, int(engine.grid)
         self.p0 = np.asarray(base_probabilities, dtype=np.float64).reshape(-1)
