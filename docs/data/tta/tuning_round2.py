@@ -84,7 +84,7 @@ def main() -> None:
         import onboard.vision.tta as TT
 
         def steepest_step(params_, lr, eps=1e-8):  # round 5: the gradient's own direction, not its sign
-            # the same L2 length as the sign step (lr * sqrt(n)), over all tensors ("grad") or per tensor ("gradt")
+            # the same L2 length as the sign step (lr * sqrt(n)), over all tensors at once
             grads = [q.grad for q in params_]
             total = sum(float(g.square().sum()) for g in grads if g is not None) ** 0.5
             n_all = sum(g.numel() for g in grads if g is not None)
@@ -94,10 +94,7 @@ def main() -> None:
                     if g is None:
                         out.append(None)
                         continue
-                    if direction == "gradt":
-                        step = g * (-lr * g.numel() ** 0.5 / (float(g.norm()) + eps))
-                    else:
-                        step = g * (-lr * n_all ** 0.5 / (total + eps))
+                    step = g * (-lr * n_all ** 0.5 / (total + eps))
                     q.add_(step)
                     q.grad = None
                     out.append(step)
