@@ -9,8 +9,8 @@ sample so far better than the query's map by a margin under the scale-free SPPP 
 (onboard/core/sppp.py; the detector's false-positive floor, gains in report units for
 confidence-weighted counts), with its own margin for a noisy detector and a revert to the
 query's map when a kept map stops explaining the samples; while the step keeps no map, the
-habitat fit below may replace the query's map. `habitat` (HabitatTTA): one logit
-offset per habitat cluster fitted by damped Newton. The bench (onboard/bench/synth_suite.py) and the
+habitat fit below may replace the query's map, and gives it back when a refit no longer passes.
+`habitat` (HabitatTTA): one logit offset per habitat cluster fitted by damped Newton. The bench (onboard/bench/synth_suite.py) and the
 flight (onboard/runtime/assemble.py build_tta) both build their engines with make_engine.
 """
 
@@ -58,6 +58,9 @@ ONBOARD_SCALES = (0.5, 1.0, 2.0)
 # takes the gradient's direction, a noisy detector's the reference sign step (the gradient's
 # direction fits its false positives: round 5).
 HABITAT_FALLBACK = True
+# Issue 13 round 8 (tuning seeds 101-112): the fallback's kept map gives way to the query's when its
+# refit no longer passes its margin (HabitatTTA `revert`), as the step's kept map does.
+HABITAT_REVERT = True
 ONBOARD_DIRECTION = "gradient"
 NOISY_DIRECTION = "sign"
 NOISY_SCALES = (1.0,)
@@ -108,8 +111,10 @@ class HabitatTTA:
     found by damped Newton (the step size from the curvature; no learning rate). Every update
     restarts from beta = 0 (the query), as the reference restarts from the base weights.
     Acceptance: the fit must raise the penalised log-likelihood by at least `min_gain` nats over
-    the query's map, else the update is rejected (None) and the current map stays. Cost: one
-    k-means per tile (construction), then milliseconds per update.
+    the query's map, else the update is rejected (None) and the current map stays - unless
+    `revert`: then a map kept earlier whose refit no longer passes gives way to the query's map
+    ("reverted"), as the onboard step's kept map does. Cost: one k-means per tile
+    (construction), then milliseconds per update.
     """
 
     mode = "habitat"
@@ -124,6 +129,7 @@ class HabitatTTA:
         fp_per_step: float = 0.0,
         floor: float = LOG_EPS,
         seed: int = 0,
+        revert: bool = False,
     ) -> None:
         q = np.asarray(query, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(q)) or np.linalg.norm(q) == 0:
@@ -141,6 +147,7 @@ class HabitatTTA:
         self.basis = np.eye(k)[labels]  # (patches, k) one-hot cluster membership
         self.precision, self.min_gain = float(precision), float(min_gain)
         self.fp_per_step, self.floor = float(fp_per_step), float(floor)
+        self.revert = bool(revert)
         self.beta = np.zeros(k)  # the current map's offsets (0: the query's map)
         self.p0 = self.scores(self.beta)  # the query's own patch scores
         self.history: list[UpdateRecord] = []
@@ -171,6 +178,10 @@ class HabitatTTA:
             NEWTON_ITERATIONS,
         )
         if not gain >= self.min_gain:
+            if self.revert and self.last_scores is not None:  # the kept map no longer passes: the query's
+                self.beta, self.last_scores = np.zeros_like(self.beta), None
+                self.history.append(UpdateRecord(step, True, "reverted", gain, source=self.mode))
+                return ScoreMap.from_probabilities(to_grid(self.p0, self.grid)).planner
             self._reject(step, "not_better", gain)
             return None
         self.beta = beta
@@ -221,7 +232,8 @@ class OnboardTTA:
     gradient's own direction, `gradient_step`), a noisy detector's `noisy_direction` (the
     reference sign step). While the step keeps no map of its own, `fallback` (HabitatTTA: one
     logit offset per habitat cluster) fits the same samples and its map, when it passes its own
-    margin, replaces the query's. Defaults: docs/tta.md "Tuning" (issue 13 rounds 2 and 6; tuning
+    margin, replaces the query's; a fallback map that a later refit no longer passes gives way to
+    the query's again (HabitatTTA `revert`). Defaults: docs/tta.md "Tuning" (issue 13 rounds 2 and 6; tuning
     seeds only).
     """
 
@@ -399,6 +411,7 @@ def rule_constants() -> dict[str, Any]:
         "scales": list(ONBOARD_SCALES),
         "noisy_scales": list(NOISY_SCALES),
         "habitat_fallback": HABITAT_FALLBACK,
+        "habitat_revert": HABITAT_REVERT,
         "direction": ONBOARD_DIRECTION,
         "noisy_direction": NOISY_DIRECTION,
         "habitat": [HABITAT_REGIONS, PRIOR_PRECISION, MIN_GAIN_NATS],
@@ -422,7 +435,8 @@ def make_engine(
     paper's schedule exactly, for a bundle that states none, such as an exported Search-TTA
     encoder), last_k, full_model, pixels, regions, seed, precision.
     onboard: the same reference engine inside OnboardTTA's acceptance test (default scope `mlp`),
-    with HabitatTTA as its fallback unless `habitat_fallback` is False.
+    with HabitatTTA as its fallback unless `habitat_fallback` is False (its kept map reverts to the
+    query's when a refit misses its margin: HABITAT_REVERT).
     habitat: HabitatTTA with the detector's false-positive rate (the reference keywords do not
     apply to it and are ignored)."""
     if mode not in TTA_MODES:
@@ -436,5 +450,7 @@ def make_engine(
     if mode == "reference":
         return engine
     base = ScoreMap.from_embeddings(encoder.patch_embeddings(), query, encoder.grid, encoder.logit_scale)
-    fallback = HabitatTTA(encoder, query, fp_per_step=fp_per_step) if habitat_fallback else None
+    fallback = (
+        HabitatTTA(encoder, query, fp_per_step=fp_per_step, revert=HABITAT_REVERT) if habitat_fallback else None
+    )
     return OnboardTTA(engine, base.probabilities, fp_per_step=fp_per_step, fallback=fallback)

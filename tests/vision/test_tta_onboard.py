@@ -6,6 +6,7 @@ import pytest
 from onboard.bench.synth_suite import default_model_dir
 from onboard.core.metrics import rmse
 from onboard.core.regions import Regions
+from onboard.core.scoremap import ScoreMap, to_grid
 from onboard.core.sppp import sample_indices
 from onboard.errors import UserError
 from onboard.vision import tta_onboard
@@ -14,6 +15,7 @@ from onboard.vision.encoder import SatelliteEncoder
 from onboard.vision.tta import TTAEngine
 from onboard.vision.tta_onboard import (
     HABITAT_FALLBACK,
+    HABITAT_REVERT,
     NOISY_MIN_GAIN,
     ONBOARD_DIRECTION,
     ONBOARD_MIN_GAIN,
@@ -356,6 +358,28 @@ def test_the_habitat_fallback_maps_only_while_the_step_keeps_no_map():
     assert off.fallback is None and off.update(samples, 120) is None
 
 
+def test_a_kept_habitat_map_that_no_longer_passes_gives_way_to_the_query():
+    """Issue 13 round 8: with `revert`, a habitat map kept earlier whose refit on the samples so
+    far misses the margin is replaced by the query's map ("reverted"), as the step's kept map is;
+    without it the stale map stays (None)."""
+    ep, enc, samples = _missed_habitat_samples()
+    query_map = ScoreMap.from_probabilities(to_grid(HabitatTTA(enc, ep.query).p0, 24)).planner
+    for revert in (True, False):
+        eng = HabitatTTA(enc, ep.query, revert=revert)
+        assert eng.update(samples, 120) is not None and eng.last_scores is not None
+        eng.min_gain = 1e9  # the refit cannot pass now
+        got = eng.update(samples, 140)
+        last = eng.history[-1]
+        if revert:
+            assert got is not None and (last.reason, last.accepted, last.source) == ("reverted", True, "habitat")
+            np.testing.assert_array_equal(got, query_map)
+            assert eng.last_scores is None and not eng.beta.any()
+            assert eng.update(samples, 160) is None and eng.history[-1].reason == "not_better"  # once only
+        else:
+            assert got is None and (last.reason, last.accepted) == ("not_better", False)
+            assert eng.last_scores is not None and eng.beta.any()
+
+
 def test_the_perfect_sensor_steps_down_the_gradient_and_a_noisy_detector_by_sign():
     """Issue 13 rounds 5-6: the onboard mode's step takes the gradient's direction for the perfect
     sensor's counts and the reference sign step for confidence-weighted counts; other scopes step by
@@ -376,9 +400,10 @@ def test_the_perfect_sensor_steps_down_the_gradient_and_a_noisy_detector_by_sign
 
 
 def test_the_default_onboard_engine_has_the_fallback_as_stated(encoder):
-    assert (
-        make_engine(encoder, QUERY, mode="onboard", regions=REGIONS).fallback is not None
-    ) == HABITAT_FALLBACK
+    fallback = make_engine(encoder, QUERY, mode="onboard", regions=REGIONS).fallback
+    assert (fallback is not None) == HABITAT_FALLBACK
+    assert fallback is None or fallback.revert == HABITAT_REVERT
+    assert not make_engine(encoder, QUERY, mode="habitat").revert  # the habitat mode keeps its rule
     ref = make_engine(encoder, QUERY, mode="reference", regions=REGIONS)
     wrong = HabitatTTA(encoder, QUERY, regions=3)
     wrong.grid = 8

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 OUT = Path("/tmp/t13")
-FORBIDDEN = {2000, 3000, 4000}
+FORBIDDEN = {2000, 3000, 4000, 5000, 6000}
 
 
 def main() -> None:
@@ -46,6 +46,11 @@ def main() -> None:
     hab_gain = float(params.pop("hab_gain", 1.0))  # the fallback's margin (nats)
     budget = int(params.pop("budget", 256))  # round 6: B = 384 too (file names gain _b384)
     hab_lower = int(params.pop("hab_lower", 0))  # round 7: the fallback may only lower habitats (beta <= 0)
+    hab_prec = params.pop("hab_prec", None)  # round 8: the fallback's prior precision (HabitatTTA's 0.3 otherwise)
+    hab_revert = int(params.pop("hab_revert", 0))  # round 8: a kept fallback map that no longer passes reverts
+    hab_occam = float(params.pop("hab_occam", 0.0))  # round 8: the fallback's gain less x * the Laplace Occam factor
+    eng_fp = params.pop("eng_fp", None)  # round 8: the false-positive rate the engines take (the detector's otherwise)
+    tta_conf = float(params.pop("tta_conf", 0.0))  # round 8: only reports this confident enter TTA's counts
     import torch
 
     torch.set_num_threads(1)
@@ -61,13 +66,42 @@ def main() -> None:
         if hasattr(eng, "direction"):  # the onboard engine: sign (F, rounds 2-4) unless direction=gradt
             eng.direction = "gradient" if direction == "gradt" else "sign"
         for k, v in params.items():
-            setattr(eng, k, tuple(float(t) for t in str(v).split(",")) if k == "scales" else v)
+            setattr(eng, k, tuple(float(t) for t in str(v).split(",")) if k in ("scales", "noisy_scales") else v)
+        if eng_fp is not None:
+            eng.fp_per_step = float(eng_fp)
+            if getattr(eng, "fallback", None) is not None:
+                eng.fallback.fp_per_step = float(eng_fp)
         engines.append(eng)
         if getattr(eng, "fallback", None) is not None:
             eng.fallback.min_gain = hab_gain
+            eng.fallback.revert = bool(hab_revert)  # round 8: HabitatTTA(revert=...), the package's rule
+            if hab_prec is not None:
+                eng.fallback.precision = float(hab_prec)
         return eng
 
     TO.make_engine = me
+    if hab_occam:  # log evidence ratio (Laplace): penalised gain - 0.5 log det(H / precision) at the MAP
+        from onboard.core.sppp import readout_objective
+
+        orig_fit2 = TO.fit_readout
+
+        def fit_occam(z0, basis, visits, counts, phi, precision, iterations=20):
+            beta, g = orig_fit2(z0, basis, visits, counts, phi, precision, iterations)
+            h = readout_objective(beta, z0, basis, visits, counts, phi, precision)[2]
+            sign, logdet = np.linalg.slogdet(h / precision)
+            return beta, g - hab_occam * 0.5 * (logdet if sign > 0 else np.inf)
+
+        TO.fit_readout = fit_occam
+    if tta_conf > 0:
+        from onboard.sim.synthavs import detector as D
+
+        orig_draw = D.EpisodeDetector._draw
+
+        def draw(self, cell, k, pending):  # the found count is the detector's; TTA's weight drops weak reports
+            r = orig_draw(self, cell, k, pending)
+            return D.Report(r.new_true, r.false_positives, float(sum(c for c in r.confidences if c >= tta_conf)), r.confidences)
+
+        D.EpisodeDetector._draw = draw
     if hab_lower:
         from onboard.core.sppp import readout_objective
 
