@@ -451,6 +451,8 @@ def make_engine(
         return engine
     base = ScoreMap.from_embeddings(encoder.patch_embeddings(), query, encoder.grid, encoder.logit_scale)
     fallback = (
-        HabitatTTA(encoder, query, fp_per_step=fp_per_step, revert=HABITAT_REVERT) if habitat_fallback else None
+        HabitatTTA(encoder, query, fp_per_step=fp_per_step, revert=HABITAT_REVERT)
+        if habitat_fallback
+        else None
     )
     return OnboardTTA(engine, base.probabilities, fp_per_step=fp_per_step, fallback=fallback)

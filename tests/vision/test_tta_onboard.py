@@ -371,7 +371,11 @@ def test_a_kept_habitat_map_that_no_longer_passes_gives_way_to_the_query():
         got = eng.update(samples, 140)
         last = eng.history[-1]
         if revert:
-            assert got is not None and (last.reason, last.accepted, last.source) == ("reverted", True, "habitat")
+            assert got is not None and (last.reason, last.accepted, last.source) == (
+                "reverted",
+                True,
+                "habitat",
+            )
             np.testing.assert_array_equal(got, query_map)
             assert eng.last_scores is None and not eng.beta.any()
             assert eng.update(samples, 160) is None and eng.history[-1].reason == "not_better"  # once only
