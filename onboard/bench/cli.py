@@ -102,7 +102,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="onboard (default): an SPPP-loss step on scope mlp (the gradient's direction for the perfect "
         "sensor, the reference sign step for a noisy detector) at 0.5/1/2x its length, kept only if it "
         "explains the detections better by 1.5 nats (0.5 with a noisy detector), back to the query's map "
-        "when a kept one stops explaining them, and while it keeps none the habitat fit if that passes; "
+        "when a kept one stops explaining them, and while it keeps none the habitat fit while that passes; "
         "reference: the paper's procedure (one Adam step from the base weights, scope full); habitat: one "
         "logit offset per habitat cluster (docs/tta.md)",
     )

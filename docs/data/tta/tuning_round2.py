@@ -12,6 +12,10 @@ map's planner-map RMSE to the query's) goes to /tmp/t13/*.updates.json (round 4)
 Round 6 keys: hybrid=1 (make_engine's habitat_fallback), hab_gain=X (the fallback's margin),
 direction=gradt (the gradient's direction; sign otherwise, as F), max_move=X (a trust region on
 the planner map), budget=384 (file names gain _b384).
+Round 8 keys: hab_revert=1 (HabitatTTA(revert=True), the round-8 default), hab_prec=X (the fallback's prior
+precision), hab_occam=X (the fallback's gain less X * the Laplace Occam factor), eng_fp=X (the false-positive
+rate the engines take), tta_conf=X (only reports this confident enter TTA's counts), noisy_scales=a,b,c.
+Seeds 5000 and 6000 are test seeds too.
 """
 import json
 import os
