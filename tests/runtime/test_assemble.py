@@ -105,11 +105,13 @@ def test_build_tta_tells_accepted_rejected_and_reverted_updates_apart(monkeypatc
                 UpdateRecord(4, False, "not_better", 0.6),
             )
             habitat.source = "habitat"
+            habitat_back = UpdateRecord(5, True, "reverted", 0.7, source="habitat")
             self.plan = [
                 ([UpdateRecord(1, True, "accepted", 2.5)], new_map),
                 ([UpdateRecord(2, False, "not_better", 0.2)], None),
                 ([UpdateRecord(3, True, "reverted", 0.4)], new_map),
                 ([step, habitat], None),  # the step rejected, then its habitat fallback too
+                ([step, habitat_back], new_map),  # round 8: the fallback's kept map gives way to the query's
             ]
 
         def update(self, samples, step):
@@ -119,9 +121,11 @@ def test_build_tta_tells_accepted_rejected_and_reverted_updates_apart(monkeypatc
 
     monkeypatch.setattr(tta_onboard, "make_engine", lambda *a, **k: Engine())
     update = build_tta(None, np.zeros(4), load_profile("x86-cpu-2"))  # type: ignore[arg-type]
-    accepted, rejected, reverted, both = (update([], s) for s in (1, 2, 3, 4))
+    accepted, rejected, reverted, both, habitat_reverted = (update([], s) for s in (1, 2, 3, 4, 5))
     assert accepted is new_map
     assert rejected == Rejected("not_better", {"gain_nats": 0.2})
     assert both == Rejected("not_better", {"gain_nats": 0.3, "habitat_gain_nats": 0.6})
     assert isinstance(reverted, Reverted) and reverted.planner_map is new_map
     assert reverted.detail == {"gain_nats": 0.4}
+    assert isinstance(habitat_reverted, Reverted) and habitat_reverted.planner_map is new_map
+    assert habitat_reverted.detail == {"gain_nats": 0.3, "habitat_gain_nats": 0.7}

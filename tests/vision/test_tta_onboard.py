@@ -382,6 +382,16 @@ def test_a_kept_habitat_map_that_no_longer_passes_gives_way_to_the_query():
         else:
             assert got is None and (last.reason, last.accepted) == ("not_better", False)
             assert eng.last_scores is not None and eng.beta.any()
+    onboard = make_engine(enc, ep.query, mode="onboard")  # the default's fallback, through the onboard mode
+    onboard.min_gain = 1e9  # the step is never kept, so the fallback is asked every time
+    assert onboard.update(samples, 120) is not None and onboard.history[-1].reason == "accepted"
+    onboard.fallback.min_gain = 1e9
+    back = onboard.update(samples, 140)
+    assert [(h.source, h.reason) for h in onboard.history[-2:]] == [
+        ("step", "not_better"),
+        ("habitat", "reverted"),
+    ]
+    np.testing.assert_array_equal(back, query_map)
 
 
 def test_the_perfect_sensor_steps_down_the_gradient_and_a_noisy_detector_by_sign():
