@@ -10,8 +10,9 @@ sample so far better than the query's map by a margin under the scale-free SPPP 
 confidence-weighted counts), with its own margin for a noisy detector and a revert to the
 query's map when a kept map stops explaining the samples; while the step keeps no map, the
 habitat fit below may replace the query's map, and gives it back when a refit no longer passes.
-`habitat` (HabitatTTA): one logit offset per habitat cluster fitted by damped Newton. The bench (onboard/bench/synth_suite.py) and the
-flight (onboard/runtime/assemble.py build_tta) both build their engines with make_engine.
+`habitat` (HabitatTTA): one logit offset per habitat cluster fitted by damped Newton. The bench
+(onboard/bench/synth_suite.py) and the flight (onboard/runtime/assemble.py build_tta) both build
+their engines with make_engine.
 """
 
 from __future__ import annotations
@@ -181,7 +182,7 @@ class HabitatTTA:
             if self.revert and self.last_scores is not None:  # the kept map no longer passes: the query's
                 self.beta, self.last_scores = np.zeros_like(self.beta), None
                 self.history.append(UpdateRecord(step, True, "reverted", gain, source=self.mode))
-                return ScoreMap.from_probabilities(to_grid(self.p0, self.grid)).planner
+                return query_planner_map(self.p0, self.grid)
             self._reject(step, "not_better", gain)
             return None
         self.beta = beta
@@ -233,8 +234,8 @@ class OnboardTTA:
     reference sign step). While the step keeps no map of its own, `fallback` (HabitatTTA: one
     logit offset per habitat cluster) fits the same samples and its map, when it passes its own
     margin, replaces the query's; a fallback map that a later refit no longer passes gives way to
-    the query's again (HabitatTTA `revert`). Defaults: docs/tta.md "Tuning" (issue 13 rounds 2 and 6; tuning
-    seeds only).
+    the query's again (HabitatTTA `revert`). Defaults: docs/tta.md "Tuning" (issue 13 rounds 2, 6
+    and 8; tuning seeds only).
     """
 
     mode = "onboard"
@@ -349,7 +350,7 @@ class OnboardTTA:
             # the map kept earlier no longer explains the samples as well as the query: back to it
             self.history.append(UpdateRecord(step, True, "reverted", current, 0.0))
             self.last_scores = None
-            return ScoreMap.from_probabilities(to_grid(self.p0, self.grid)).planner
+            return query_planner_map(self.p0, self.grid)
         self.history.append(UpdateRecord(step, False, "not_better", g, t))
         return None
 
@@ -384,6 +385,11 @@ class OnboardTTA:
         if self.last_scores is None:
             return None
         return self.gain(self.last_scores.probabilities.reshape(-1), idx, counts)
+
+
+def query_planner_map(p0: np.ndarray, grid: int) -> np.ndarray:
+    """The planner map of the query's own patch scores: what a revert hands back."""
+    return ScoreMap.from_probabilities(to_grid(p0, grid)).planner
 
 
 def rescaled_scores(engine: TTAEngine, steps: Sequence[torch.Tensor], scale: float) -> ScoreMap:
