@@ -1,17 +1,27 @@
 """Clocks own all waiting: the runtime never calls asyncio.sleep / time.time directly.
 
 `RealClock` follows wall time; `SimClock` runs simulated time `speedup` times faster than
-real time (speedup=inf jumps straight to the next deadline). `Ticker` keeps a periodic loop's
-period on any of them (every loop's period is in onboard/periods.py); the clock is injected
-wherever time is read, so timing tests run on a fake clock (tests/fakes/clock.py).
+real time (speedup=inf: a discrete-event clock that jumps straight to the earliest deadline).
+`Ticker` keeps a periodic loop's period on any of them (every loop's period is in
+onboard/periods.py); the clock is injected wherever time is read, so timing tests run on a fake
+clock (tests/fakes/clock.py). `computing()` marks host work the mission waits on (the planner's
+thread): a discrete-event clock stands still through it, every other clock runs on.
 """
 
 from __future__ import annotations
 
 import asyncio
+import heapq
 import math
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+# SimClock(inf): event-loop turns without a new sleep before time moves to the earliest deadline (a
+# woken task's chain of awaits runs first), and the real seconds between checks while the host computes.
+IDLE_TURNS = 8
+COMPUTING_POLL_S = 0.001
 
 
 class Clock(ABC):
@@ -24,6 +34,13 @@ class Clock(ABC):
     @abstractmethod
     async def sleep(self, seconds: float) -> None:
         """Wait `seconds` of this clock's time."""
+
+    @contextmanager
+    def computing(self) -> Iterator[None]:
+        """The host computes something the mission waits on (the planner's thread). A clock of
+        infinite speed-up stands still meanwhile (computing costs no simulated time); real and
+        paced clocks run on, as the vehicle does."""
+        yield
 
     @property
     def rate(self) -> float:
@@ -43,8 +60,11 @@ class SimClock(Clock):
     """Simulated time that advances `speedup` x faster than the wall clock.
 
     Simulated time is derived from wall time, so tasks that wait on it interleave as they
-    would in real time. With speedup=inf every sleep returns after one event-loop turn and
-    advances time by exactly the requested amount (deterministic, for tests).
+    would in real time. With speedup=inf it is a discrete-event clock (for tests): every sleep
+    waits for its own deadline, and once the event loop has run IDLE_TURNS turns without a new
+    sleep, time moves to the earliest deadline and wakes its sleeper. Concurrent sleeps therefore
+    end at their own deadlines in order (not at the sum of every task's sleeps), and inside
+    `computing()` time stands still, so a planner thread's real seconds cost no simulated time.
     """
 
     def __init__(self, speedup: float = 1.0, start: float = 0.0) -> None:
@@ -54,6 +74,12 @@ class SimClock(Clock):
         self._t0_wall = time.perf_counter()
         self._t0_sim = start
         self._virtual = start
+        # speedup=inf: (deadline, order, future) of every sleeper; the loop the advancer runs on
+        self._sleepers: list[tuple[float, int, asyncio.Future[None]]] = []
+        self._order = 0
+        self._quiet = 0  # event-loop turns since the last new sleep
+        self._computing = 0
+        self._advancer: asyncio.AbstractEventLoop | None = None
 
     def now(self) -> float:
         if math.isinf(self.speedup):
@@ -62,11 +88,46 @@ class SimClock(Clock):
 
     async def sleep(self, seconds: float) -> None:
         seconds = max(0.0, seconds)
-        if math.isinf(self.speedup):
-            self._virtual += seconds
-            await asyncio.sleep(0)
+        if not math.isinf(self.speedup):
+            await asyncio.sleep(seconds / self.speedup)
             return
-        await asyncio.sleep(seconds / self.speedup)
+        loop = asyncio.get_running_loop()
+        wake: asyncio.Future[None] = loop.create_future()
+        heapq.heappush(self._sleepers, (self._virtual + seconds, self._order, wake))
+        self._order += 1
+        self._quiet = 0
+        if self._advancer is not loop:  # none yet, or one left on an earlier (closed) loop
+            self._advancer = loop
+            loop.call_soon(self._advance, loop)
+        await wake
+
+    @contextmanager
+    def computing(self) -> Iterator[None]:
+        self._computing += 1
+        try:
+            yield
+        finally:
+            self._computing -= 1
+
+    def _advance(self, loop: asyncio.AbstractEventLoop) -> None:
+        """One advancer turn (speedup=inf): wake the earliest sleeper once the loop is quiet."""
+        while self._sleepers and self._sleepers[0][2].done():  # a cancelled sleep
+            heapq.heappop(self._sleepers)
+        if not self._sleepers:
+            self._advancer = None
+            return
+        if self._computing:
+            loop.call_later(COMPUTING_POLL_S, self._advance, loop)
+            return
+        if self._quiet < IDLE_TURNS:
+            self._quiet += 1
+            loop.call_soon(self._advance, loop)
+            return
+        deadline, _, wake = heapq.heappop(self._sleepers)
+        self._virtual = max(self._virtual, deadline)
+        wake.set_result(None)
+        self._quiet = 0
+        loop.call_soon(self._advance, loop)
 
 
 class Ticker:

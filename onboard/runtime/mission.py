@@ -295,7 +295,8 @@ class MissionRunner:
         fut = loop.run_in_executor(self._planner_pool, self.p.planner.next_cell, self.state)
         # asyncio.wait, not wait_for: on Python < 3.12 wait_for loses a cancellation (Ctrl-C, a
         # supervisor stopping the mission) when the planner's thread finishes at the same moment.
-        done, _ = await asyncio.wait({fut}, timeout=stall_s)
+        with self.clock.computing():  # a discrete-event test clock stands still while the planner computes
+            done, _ = await asyncio.wait({fut}, timeout=stall_s)
         if not done:
             raise MissionAbort(Reason.PLANNER_STALL, f"no next cell within {stall_s:g} s")
         try:

@@ -101,9 +101,9 @@ class FaultyPlanner:
         return self.inner.next_cell(state)
 
 
-# speedup=inf: simulated time advances by every sleep of every task, so it runs ahead while a
-# worker thread (planner, TTA) computes. Fine for tests that only need order; tests that time
-# a fault against the mission use a finite speed-up.
+# speedup=inf: SimClock's discrete-event clock (every sleep ends at its own deadline; the planner's
+# thread costs no simulated time, a TTA thread runs beside the flight). Tests that time a fault
+# against the mission in wall seconds use a finite speed-up (PacedSimClock).
 def make_parts(
     cfg: MissionConfig,
     speedup: float = math.inf,

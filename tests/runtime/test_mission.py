@@ -182,7 +182,7 @@ def test_no_command_outside_the_fence_or_above_the_altitude_limit(tmp_path):
 
 def test_link_loss_holds_then_returns_when_the_link_is_back(tmp_path):
     cfg = mission_cfg(tmp_path, safety={"link_timeout_s": 3.0, "hold_before_rtl_s": 2.0})
-    # A finite speed-up: on SimClock(inf) simulated time runs away while the planner thread works.
+    # A finite speed-up: the link is down for 40 simulated seconds, paced against the wall-time watchdog.
     runner = MissionRunner(make_parts(cfg, speedup=100), cfg.output_dir)
     summary = run(runner, at_step(runner, 6, lambda: runner.vehicle.fail_link(40.0)))
     assert summary["end_reason"] == "link_lost" and summary["steps"] < cfg.budget
@@ -296,3 +296,34 @@ def test_vehicle_not_following_commands_times_out_then_returns(tmp_path):
     summary = run(runner)
     assert summary["end_reason"] == "arrival_timeout" and summary["steps"] == 3
     assert_landed_home(runner)
+
+
+class SlowPlanner(FaultyPlanner):
+    """A real planner that takes `delay_s` real seconds over every move (a slow companion computer)."""
+
+    def __init__(self, inner, delay_s: float) -> None:
+        super().__init__(inner, at=-1, fault=lambda: None)
+        self.delay_s = delay_s
+
+    def next_cell(self, state):
+        time.sleep(self.delay_s)
+        return self.inner.next_cell(state)
+
+
+def test_planner_compute_costs_no_simulated_time_on_the_discrete_event_clock(tmp_path):
+    """On SimClock(inf) the planner's real seconds do not become simulated hover: a mission whose
+    planner takes 40 ms per move flies the same path in the same simulated time, and ends the same
+    way, as with an instant planner (the old clock drained the battery while the thread worked)."""
+    from onboard.planners import make_planner
+
+    flown = []
+    for sub, delay in (("instant", 0.0), ("slow", 0.04)):
+        (tmp_path / sub).mkdir()
+        cfg = mission_cfg(tmp_path / sub, budget=20, tta={"enabled": False})
+        planner = SlowPlanner(make_planner(cfg.planner), delay)
+        runner = MissionRunner(make_parts(cfg, planner=planner), cfg.output_dir)
+        summary = run(runner)
+        flown.append((summary["end_reason"], list(runner.state.trajectory), summary["flight_time_s"]))
+    (reason_0, path_0, t_0), (reason_1, path_1, t_1) = flown
+    assert reason_0 == reason_1 == "budget_end" and path_1 == path_0
+    assert t_1 == pytest.approx(t_0, abs=1.0)

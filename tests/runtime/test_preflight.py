@@ -41,7 +41,7 @@ def test_estimate_bounds_the_simulated_flight(tmp_path):
     """The estimate is what the drone does: the legs' estimate is within 15 % of the flown legs, and
     the whole estimate (return sized for the farthest corner) is not below the flight."""
     cfg = mission_cfg(tmp_path, budget=20, tta={"enabled": False})
-    # a finite speed-up: on SimClock(inf) every task's sleep advances the time, so waits overlap
+    # a finite speed-up (PacedSimClock): the flight as the simulated vehicle paces it
     runner = MissionRunner(make_parts(cfg, speedup=200), cfg.output_dir)
     summary = mission_summary(asyncio.run(runner.run()))
     assert summary["end_reason"] == "budget_end"

@@ -83,12 +83,7 @@ def test_killed_mission_resumes_without_losing_measurements(tmp_path):
 def _flat_parts(cfg):
     import numpy as np
 
-    from onboard.vehicle.sim_vehicle import SimVehicleParams
-
-    # A battery that outlasts the run: this test is about the planner's replay, and SimClock(inf)
-    # advances simulated time by every task's sleeps while the planner's thread computes, so on a
-    # loaded machine 30 moves could reach the battery reserve (CI, 2026-12-24: low_battery).
-    parts = make_parts(cfg, vehicle_params=SimVehicleParams(endurance_min=600.0))
+    parts = make_parts(cfg)
     parts.initial_map = np.zeros((24, 24))  # no gradient anywhere: IS moves by its seeded RNG alone
     return parts
 
