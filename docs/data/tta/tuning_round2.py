@@ -15,7 +15,12 @@ the planner map), budget=384 (file names gain _b384).
 Round 8 keys: hab_revert=1 (HabitatTTA(revert=True), the round-8 default), hab_prec=X (the fallback's prior
 precision), hab_occam=X (the fallback's gain less X * the Laplace Occam factor), eng_fp=X (the false-positive
 rate the engines take), tta_conf=X (only reports this confident enter TTA's counts), noisy_scales=a,b,c.
-Seeds 5000 and 6000 are test seeds too.
+Round 9 keys: loss_floor=X (the step's SPPP loss takes log(p + X * phi), phi the false-positive floor in score
+units that the acceptance test uses; 1e-6 for the perfect sensor, so its arms are unchanged); step_loss=profile
+(the step descends minus the acceptance test's own scale-free likelihood of every visit, floor phi);
+unit_counts=1 (every report enters TTA's counts as 1, not its confidence); oracle_counts=1 (a diagnostic: TTA
+gets the perfect sensor's counts and triggers, found % stays the detector's reports).
+Seeds 5000 and 6000 are test seeds too; 7000 is kept for round 9's test.
 """
 import json
 import os
@@ -29,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 OUT = Path("/tmp/t13")
-FORBIDDEN = {2000, 3000, 4000, 5000, 6000}
+FORBIDDEN = {2000, 3000, 4000, 5000, 6000, 7000}
 
 
 def main() -> None:
@@ -55,6 +60,10 @@ def main() -> None:
     hab_occam = float(params.pop("hab_occam", 0.0))  # round 8: the fallback's gain less x * the Laplace Occam factor
     eng_fp = params.pop("eng_fp", None)  # round 8: the false-positive rate the engines take (the detector's otherwise)
     tta_conf = float(params.pop("tta_conf", 0.0))  # round 8: only reports this confident enter TTA's counts
+    loss_floor = float(params.pop("loss_floor", 0.0))  # round 9: the step's SPPP loss takes x * the false-positive floor
+    unit_counts = int(params.pop("unit_counts", 0))  # round 9: every report counts 1 in TTA (no confidence weights)
+    oracle_counts = int(params.pop("oracle_counts", 0))  # round 9: TTA gets the perfect sensor's counts; found stays the detector's
+    step_loss = str(params.pop("step_loss", "sppp"))  # round 9: "profile": the step descends the acceptance likelihood
     import torch
 
     torch.set_num_threads(1)
@@ -106,6 +115,40 @@ def main() -> None:
             return D.Report(r.new_true, r.false_positives, float(sum(c for c in r.confidences if c >= tta_conf)), r.confidences)
 
         D.EpisodeDetector._draw = draw
+    if unit_counts:
+        from onboard.sim.synthavs import detector as D
+
+        orig_draw_u = D.EpisodeDetector._draw
+
+        def draw_unit(self, cell, k, pending):  # TTA's count is the number of reports, not their confidences
+            r = orig_draw_u(self, cell, k, pending)
+            return D.Report(r.new_true, r.false_positives, float(len(r.confidences)), r.confidences)
+
+        D.EpisodeDetector._draw = draw_unit
+    if oracle_counts:  # a diagnostic: how much of the recall's cost is the found metric's and how much TTA's evidence
+        from onboard.core.scoremap import planner_map_problem
+        from onboard.core.sppp import should_trigger, tta_samples
+
+        def oracle_adapter(engine, detector):
+            last = {"step": 0}
+
+            def adapt(state):
+                while len(detector.true_per_step) < len(state.trajectory):
+                    detector.observe(state.trajectory[len(detector.true_per_step)])
+                if engine is None:
+                    return None
+                step = state.steps_taken
+                if not should_trigger(step, state.new_per_step[-1], last["step"]):
+                    return None
+                last["step"] = step
+                new_map = engine.update(tta_samples(state.trajectory, state.new_per_step), step)
+                if new_map is None:
+                    return None
+                return new_map if planner_map_problem(new_map, state.n) is None else None
+
+            return adapt
+
+        synth_suite._adapter = oracle_adapter
     if hab_lower:
         from onboard.core.sppp import readout_objective
 
@@ -139,6 +182,31 @@ def main() -> None:
             return out
 
         TT.first_adam_step = steepest_step
+    if loss_floor or step_loss != "sppp":  # round 9: log(p + x * phi) in the step's loss, phi the acceptance test's false-positive floor
+        import onboard.vision.tta as TT
+        from onboard.core.sppp import A_POS, LOG_EPS
+
+        floor_now = {"phi": LOG_EPS}
+
+        def sppp_loss_floor(p, counts, a_neg, a_pos=A_POS, xp=np):
+            lam = p + floor_now["phi"]
+            if step_loss == "profile":  # minus the scale-free SPPP log-likelihood of the samples (every visit)
+                return -(counts * xp.log(lam)).sum() + counts.sum() * xp.log(lam.sum())
+            return (a_neg * p - a_pos * counts * xp.log(lam)).sum()
+
+        TT.sppp_loss = sppp_loss_floor
+        orig_step = TO.OnboardTTA._step_update
+
+        def step_update(self, samples, step):
+            idx, counts = TO.sample_indices(samples, self.grid)
+            phi = TO.false_positive_floor(self.p0, idx, counts, self.fp_per_step, self.floor) if counts.sum() > 0 else 0.0
+            floor_now["phi"] = max(LOG_EPS, (loss_floor or 1.0) * phi)
+            try:
+                return orig_step(self, samples, step)
+            finally:
+                floor_now["phi"] = LOG_EPS
+
+        TO.OnboardTTA._step_update = step_update
     orig_update = TO.OnboardTTA.update
 
     def update(self, samples, step):  # also record how much better the query explains the samples than a flat map
