@@ -92,7 +92,9 @@ class BlockerWatchdog:
 
     The monitor tells it when the loop is due (`due`); every WATCH_PERIOD_S it checks, and when
     the loop is more than WATCH_LATE_S overdue it keeps the loop thread's innermost frames
-    (the stretch's worst lateness seen and the stack at that moment), the WORST_KEPT worst.
+    (the stretch's worst lateness and the last stack that was running code), the WORST_KEPT
+    worst. A sample of the loop waiting in its selector says only that the OS has not run it
+    yet, so it does not replace a stack of code that held the loop earlier in the stretch.
     """
 
     def __init__(self) -> None:
@@ -120,10 +122,24 @@ class BlockerWatchdog:
             late = time.perf_counter() - self.due
             if late > WATCH_LATE_S:
                 frame = sys._current_frames().get(self._loop_thread)
-                current = (late, _innermost(frame))
+                current = stretch_sample(current, late, _innermost(frame))
             elif current is not None:
                 self.blocked = sorted([*self.blocked, current], reverse=True)[:WORST_KEPT]
                 current = None
+
+
+def stretch_sample(current: tuple[float, str] | None, late: float, stack: str) -> tuple[float, str]:
+    """A late stretch's record after one more sample: its lateness now, and the new stack unless
+    that is the loop idling in its selector while an earlier sample caught code holding it."""
+    if current is not None and waiting_in_selector(stack) and not waiting_in_selector(current[1]):
+        return late, current[1]
+    return late, stack
+
+
+def waiting_in_selector(stack: str) -> bool:
+    """The loop thread's innermost frame is the selector's wait (selectors.py): the loop was idle,
+    and its lateness is the OS's (the process was not scheduled), not code on the loop."""
+    return stack.split(" < ", 1)[0].split(":", 1)[0].endswith("selectors.py")
 
 
 def _innermost(frame: Any) -> str:

@@ -10,7 +10,7 @@ import asyncio
 import gc
 import time
 
-from onboard.runtime.lag import LoopLagMonitor
+from onboard.runtime.lag import LoopLagMonitor, stretch_sample, waiting_in_selector
 
 BLOCK_S = 0.060
 
@@ -121,3 +121,16 @@ def test_what_held_the_loop_is_named_garbage_collections_are_timed():
     assert report["gc_loop_max_ms"] > 0.0 and report["gc_max_ms"] >= report["gc_loop_max_ms"]
     assert monitor.gc not in gc.callbacks  # removed when the monitor stops
     assert monitor.watchdog._thread is None
+
+
+def test_a_late_stretch_keeps_the_code_that_held_the_loop_not_the_selector_after_it():
+    """Under load the loop can stay late after the blocking code returned, idling in select until the
+    OS runs it; that last sample must not replace the stack that named the code (CI, 2026-12-24)."""
+    held = "runtime/test_lag.py:91 _hold_the_loop_here < runtime/test_lag.py:100 scenario"
+    idle = "python3.11/selectors.py:468 select < asyncio/base_events.py:1884 _run_once"
+    record = stretch_sample(None, 0.04, held)
+    record = stretch_sample(record, 0.12, idle)
+    assert record == (0.12, held)  # the worst lateness, the code's stack
+    assert stretch_sample(None, 0.05, idle) == (0.05, idle)  # only the selector seen: the OS's stall
+    assert stretch_sample((0.05, idle), 0.09, held) == (0.09, held)
+    assert waiting_in_selector(idle) and not waiting_in_selector(held)
