@@ -126,29 +126,19 @@ def main() -> None:
 
         D.EpisodeDetector._draw = draw_unit
     if oracle_counts:  # a diagnostic: how much of the recall's cost is the found metric's and how much TTA's evidence
-        from onboard.core.scoremap import planner_map_problem
-        from onboard.core.sppp import should_trigger, tta_samples
+        from onboard.sim.synthavs.detector import DetectorModel
 
-        def oracle_adapter(engine, detector):
-            last = {"step": 0}
+        class PerfectView:  # the package's adapter sees a perfect model (its counts and triggers); reports still drawn
+            model = DetectorModel()
 
-            def adapt(state):
-                while len(detector.true_per_step) < len(state.trajectory):
-                    detector.observe(state.trajectory[len(detector.true_per_step)])
-                if engine is None:
-                    return None
-                step = state.steps_taken
-                if not should_trigger(step, state.new_per_step[-1], last["step"]):
-                    return None
-                last["step"] = step
-                new_map = engine.update(tta_samples(state.trajectory, state.new_per_step), step)
-                if new_map is None:
-                    return None
-                return new_map if planner_map_problem(new_map, state.n) is None else None
+            def __init__(self, detector):
+                self._detector = detector
 
-            return adapt
+            def __getattr__(self, name):
+                return getattr(self._detector, name)
 
-        synth_suite._adapter = oracle_adapter
+        orig_adapter = synth_suite._adapter
+        synth_suite._adapter = lambda engine, detector: orig_adapter(engine, PerfectView(detector))
     if hab_lower:
         from onboard.core.sppp import readout_objective
 
