@@ -20,6 +20,9 @@ units that the acceptance test uses; 1e-6 for the perfect sensor, so its arms ar
 (the step descends minus the acceptance test's own scale-free likelihood of every visit, floor phi);
 unit_counts=1 (every report enters TTA's counts as 1, not its confidence); oracle_counts=1 (a diagnostic: TTA
 gets the perfect sensor's counts and triggers, found % stays the detector's reports).
+Round 10 keys: post_w=X (TTA's count of a report is P(true | confidence) under the detector model's two Beta laws,
+prior odds X; found % unchanged), beat_hab=X (the perfect sensor's step is kept only if its gain beats the habitat
+fit's refit on the same samples by X nats, as well as its own margin).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for round 9's test.
 """
 import json
@@ -64,6 +67,8 @@ def main() -> None:
     unit_counts = int(params.pop("unit_counts", 0))  # round 9: every report counts 1 in TTA (no confidence weights)
     oracle_counts = int(params.pop("oracle_counts", 0))  # round 9: TTA gets the perfect sensor's counts; found stays the detector's
     step_loss = str(params.pop("step_loss", "sppp"))  # round 9: "profile": the step descends the acceptance likelihood
+    post_w = float(params.pop("post_w", 0.0))  # round 10: TTA's count of a report is P(true | confidence), prior odds x
+    beat_hab = params.pop("beat_hab", None)  # round 10: the perfect sensor's step must beat the habitat refit by x nats
     import torch
 
     torch.set_num_threads(1)
@@ -125,6 +130,50 @@ def main() -> None:
             return D.Report(r.new_true, r.false_positives, float(len(r.confidences)), r.confidences)
 
         D.EpisodeDetector._draw = draw_unit
+    if post_w > 0:  # round 10: a calibrated confidence: P(true | c) from the detector model's two Beta laws
+        import math
+
+        from onboard.sim.synthavs import detector as D
+
+        def log_beta_pdf(c, a, b):
+            return (a - 1) * math.log(c) + (b - 1) * math.log1p(-c) - (math.lgamma(a) + math.lgamma(b) - math.lgamma(a + b))
+
+        def posterior(c):
+            c = min(max(c, 1e-6), 1 - 1e-6)
+            lr = math.exp(log_beta_pdf(c, *D.TP_CONFIDENCE) - log_beta_pdf(c, *D.FP_CONFIDENCE))
+            return post_w * lr / (1.0 + post_w * lr)
+
+        orig_draw_p = D.EpisodeDetector._draw
+
+        def draw_post(self, cell, k, pending):  # found stays the detector's; TTA's count is each report's P(true | c)
+            r = orig_draw_p(self, cell, k, pending)
+            return D.Report(r.new_true, r.false_positives, float(sum(posterior(c) for c in r.confidences)), r.confidences)
+
+        D.EpisodeDetector._draw = draw_post
+    if beat_hab is not None:  # round 10: nested models: the step is kept only if it beats the habitat fit's own refit
+        from onboard.core.sppp import visit_table
+
+        orig_step_b = TO.OnboardTTA._step_update
+        orig_margin = TO.OnboardTTA.margin
+
+        def step_update_b(self, samples, step):
+            self._hab_now = None
+            idx, counts = TO.sample_indices(samples, self.grid)
+            fb = self.fallback
+            if fb is not None and counts.sum() > 0 and not self.noisy(counts):
+                patches, visits, summed = visit_table(idx, counts)
+                _, g = TO.fit_readout(fb.z0[patches], fb.basis[patches], visits, summed, fb._phi(idx, counts),
+                                      fb.precision, TO.NEWTON_ITERATIONS)
+                self._hab_now = float(g)
+            return orig_step_b(self, samples, step)
+
+        def margin_b(self, counts):
+            m = orig_margin(self, counts)
+            h = getattr(self, "_hab_now", None)
+            return m if h is None else max(m, h + float(beat_hab))
+
+        TO.OnboardTTA._step_update = step_update_b
+        TO.OnboardTTA.margin = margin_b
     if oracle_counts:  # a diagnostic: how much of the recall's cost is the found metric's and how much TTA's evidence
         from onboard.sim.synthavs.detector import DetectorModel
 
