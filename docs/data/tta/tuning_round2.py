@@ -255,8 +255,10 @@ def main() -> None:
             phi = TO.false_positive_floor(self.p0, idx, counts, self.fp_per_step, self.floor)
             flat = np.full_like(self.p0, float(self.p0.mean()))
             q = -TO.likelihood_gain(flat, self.p0, idx, counts, phi) / TO.report_weight(counts)
-        self.query_vs_flat = getattr(self, "query_vs_flat", []) + [q]
+        before = len(self.history)
         out = orig_update(self, samples, step)
+        # one q per history record (a fallback arm's update appends two: the step's and the fallback's)
+        self.query_vs_flat = getattr(self, "query_vs_flat", []) + [q] * (len(self.history) - before)
         h = self.history[-1]
         if h.reason == "accepted" and self.last_scores is not None:  # round 6: the kept map's move
             self.moves = getattr(self, "moves", {})
