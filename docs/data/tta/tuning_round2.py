@@ -22,7 +22,8 @@ unit_counts=1 (every report enters TTA's counts as 1, not its confidence); oracl
 gets the perfect sensor's counts and triggers, found % stays the detector's reports).
 Round 10 keys: post_w=X (TTA's count of a report is P(true | confidence) under the detector model's two Beta laws,
 prior odds X; found % unchanged), beat_hab=X (the perfect sensor's step is kept only if its gain beats the habitat
-fit's refit on the same samples by X nats, as well as its own margin).
+fit's refit on the same samples by X nats, as well as its own margin), loo=1 (a noisy detector's gain - acceptance and
+revert - is the least of the gains with any one positive sample's count set to 0: no kept map hinges on one report).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for round 9's test.
 """
 import json
@@ -68,6 +69,7 @@ def main() -> None:
     oracle_counts = int(params.pop("oracle_counts", 0))  # round 9: TTA gets the perfect sensor's counts; found stays the detector's
     step_loss = str(params.pop("step_loss", "sppp"))  # round 9: "profile": the step descends the acceptance likelihood
     post_w = float(params.pop("post_w", 0.0))  # round 10: TTA's count of a report is P(true | confidence), prior odds x
+    loo = int(params.pop("loo", 0))  # round 10: a noisy detector's gain is the least gain with any one report left out
     beat_hab = params.pop("beat_hab", None)  # round 10: the perfect sensor's step must beat the habitat refit by x nats
     import torch
 
@@ -150,6 +152,21 @@ def main() -> None:
             return D.Report(r.new_true, r.false_positives, float(sum(posterior(c) for c in r.confidences)), r.confidences)
 
         D.EpisodeDetector._draw = draw_post
+    if loo:  # round 10: no kept map may hinge on one report (a lone false positive): jackknife the gain
+        orig_gain_l = TO.OnboardTTA.gain
+
+        def gain_loo(self, p, idx, counts):
+            g = orig_gain_l(self, p, idx, counts)
+            if not self.noisy(counts):
+                return g
+            for j in np.flatnonzero(counts > 0):
+                c = counts.copy()
+                c[j] = 0.0
+                if c.sum() > 0:
+                    g = min(g, orig_gain_l(self, p, idx, c))
+            return g
+
+        TO.OnboardTTA.gain = gain_loo
     if beat_hab is not None:  # round 10: nested models: the step is kept only if it beats the habitat fit's own refit
         from onboard.core.sppp import visit_table
 
