@@ -22,9 +22,9 @@ unit_counts=1 (every report enters TTA's counts as 1, not its confidence); oracl
 gets the perfect sensor's counts and triggers, found % stays the detector's reports).
 Round 10 keys: post_w=X (TTA's count of a report is P(true | confidence) under the detector model's two Beta laws,
 prior odds X; found % unchanged), beat_hab=X (the perfect sensor's step is kept only if its gain beats the habitat
-fit's refit on the same samples by X nats, as well as its own margin), loo=1 (a noisy detector's gain - acceptance and
+fit's refit on the same samples by X nats, as well as its own margin; the raised margin enters its revert test too), loo=1 (a noisy detector's gain - acceptance and
 revert - is the least of the gains with any one positive sample's count set to 0: no kept map hinges on one report).
-Seeds 5000 and 6000 are test seeds too; 7000 is kept for round 9's test.
+Seeds 5000 and 6000 are test seeds too; 7000 is kept for the next default's test.
 """
 import json
 import os
