@@ -24,6 +24,9 @@ Round 10 keys: post_w=X (TTA's count of a report is P(true | confidence) under t
 prior odds X; found % unchanged), beat_hab=X (the perfect sensor's step is kept only if its gain beats the habitat
 fit's refit on the same samples by X nats, as well as its own margin; the raised margin enters its revert test too), loo=1 (a noisy detector's gain - acceptance and
 revert - is the least of the gains with any one positive sample's count set to 0: no kept map hinges on one report).
+Round 11 key: mix=X (soft acceptance: an accepted map, the step's or the fallback's, reaches the planner as the mixture
+w * its map + (1 - w) * the query's, w = sigmoid(gain - X): the two maps' posterior weights with prior odds e^-X; the
+acceptance and revert tests are unchanged and still see the unmixed map).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for the next default's test.
 """
 import json
@@ -71,6 +74,7 @@ def main() -> None:
     post_w = float(params.pop("post_w", 0.0))  # round 10: TTA's count of a report is P(true | confidence), prior odds x
     loo = int(params.pop("loo", 0))  # round 10: a noisy detector's gain is the least gain with any one report left out
     beat_hab = params.pop("beat_hab", None)  # round 10: the perfect sensor's step must beat the habitat refit by x nats
+    mix = params.pop("mix", None)  # round 11: an accepted map reaches the planner mixed with the query's, w = sigmoid(gain - x)
     import torch
 
     torch.set_num_threads(1)
@@ -299,6 +303,23 @@ def main() -> None:
             return orig_gain(self, p, idx, counts) if self.move(p) <= max_move else -np.inf
 
         TO.OnboardTTA.gain = gain
+    if mix is not None:  # round 11: soft acceptance (the planner flies the two maps' posterior mixture)
+        from onboard.core.scoremap import ScoreMap
+
+        orig_update_m = TO.OnboardTTA.update
+
+        def update_mix(self, samples, step):
+            out = orig_update_m(self, samples, step)
+            h = self.history[-1] if self.history else None
+            if out is None or h is None or h.reason != "accepted" or h.gain is None:
+                return out  # rejected (the current, mixed map stays) or reverted (the query's)
+            kept = self.last_scores if h.source == "step" else self.fallback.last_scores
+            w = 1.0 / (1.0 + np.exp(-(float(h.gain) - float(mix))))
+            self.mix_w = getattr(self, "mix_w", []) + [w]
+            p = w * kept.probabilities + (1.0 - w) * TO.to_grid(self.p0, self.grid)
+            return ScoreMap.from_probabilities(p).planner
+
+        TO.OnboardTTA.update = update_mix
     extra = {"tta_mode": "onboard", "detector_recall": recall, "detector_fp_rate": fp}
     opts = BenchOptions("synth", split, "is", budget, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
     det = f"r{recall:g}_fp{fp:g}" + ("" if budget == 256 else f"_b{budget}")
