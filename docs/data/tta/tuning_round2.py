@@ -26,7 +26,8 @@ fit's refit on the same samples by X nats, as well as its own margin; the raised
 revert - is the least of the gains with any one positive sample's count set to 0: no kept map hinges on one report).
 Round 11 key: mix=X (soft acceptance: an accepted map, the step's or the fallback's, reaches the planner as the mixture
 w * its map + (1 - w) * the query's, w = sigmoid(gain - X): the two maps' posterior weights with prior odds e^-X; the
-acceptance and revert tests are unchanged and still see the unmixed map).
+acceptance and revert tests are unchanged and still see the unmixed map); freeze=F (no TTA update after step F x the
+budget: the map flown then stays to the end).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for the next default's test.
 """
 import json
@@ -74,6 +75,7 @@ def main() -> None:
     post_w = float(params.pop("post_w", 0.0))  # round 10: TTA's count of a report is P(true | confidence), prior odds x
     loo = int(params.pop("loo", 0))  # round 10: a noisy detector's gain is the least gain with any one report left out
     beat_hab = params.pop("beat_hab", None)  # round 10: the perfect sensor's step must beat the habitat refit by x nats
+    freeze = params.pop("freeze", None)  # round 11: no update after step freeze x budget (the map then stays)
     mix = params.pop("mix", None)  # round 11: an accepted map reaches the planner mixed with the query's, w = sigmoid(gain - x)
     import torch
 
@@ -320,6 +322,13 @@ def main() -> None:
             return ScoreMap.from_probabilities(p).planner
 
         TO.OnboardTTA.update = update_mix
+    if freeze is not None:  # round 11: late updates cannot pay back: the map flown at step F x B stays
+        orig_update_f = TO.OnboardTTA.update
+
+        def update_freeze(self, samples, step):
+            return None if step > float(freeze) * budget else orig_update_f(self, samples, step)
+
+        TO.OnboardTTA.update = update_freeze
     extra = {"tta_mode": "onboard", "detector_recall": recall, "detector_fp_rate": fp}
     opts = BenchOptions("synth", split, "is", budget, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
     det = f"r{recall:g}_fp{fp:g}" + ("" if budget == 256 else f"_b{budget}")
