@@ -27,7 +27,8 @@ revert - is the least of the gains with any one positive sample's count set to 0
 Round 11 key: mix=X (soft acceptance: an accepted map, the step's or the fallback's, reaches the planner as the mixture
 w * its map + (1 - w) * the query's, w = sigmoid(gain - X): the two maps' posterior weights with prior odds e^-X; the
 acceptance and revert tests are unchanged and still see the unmixed map); freeze=F (no TTA update after step F x the
-budget: the map flown then stays to the end).
+budget: the map flown then stays to the end); union=1 (an accepted map reaches the planner as max(its map, the query's),
+cell by cell: TTA may raise a habitat the query missed but never lower one the query saw).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for the next default's test.
 """
 import json
@@ -76,6 +77,7 @@ def main() -> None:
     loo = int(params.pop("loo", 0))  # round 10: a noisy detector's gain is the least gain with any one report left out
     beat_hab = params.pop("beat_hab", None)  # round 10: the perfect sensor's step must beat the habitat refit by x nats
     freeze = params.pop("freeze", None)  # round 11: no update after step freeze x budget (the map then stays)
+    union = int(params.pop("union", 0))  # round 11: the planner flies max(accepted map, query's map)
     mix = params.pop("mix", None)  # round 11: an accepted map reaches the planner mixed with the query's, w = sigmoid(gain - x)
     import torch
 
@@ -322,6 +324,20 @@ def main() -> None:
             return ScoreMap.from_probabilities(p).planner
 
         TO.OnboardTTA.update = update_mix
+    if union:  # round 11: TTA only adds to the query's map (raises missed habitats, never lowers seen ones)
+        from onboard.core.scoremap import ScoreMap as SM
+
+        orig_update_u = TO.OnboardTTA.update
+
+        def update_union(self, samples, step):
+            out = orig_update_u(self, samples, step)
+            h = self.history[-1] if self.history else None
+            if out is None or h is None or h.reason != "accepted":
+                return out
+            kept = self.last_scores if h.source == "step" else self.fallback.last_scores
+            return SM.from_probabilities(np.maximum(kept.probabilities, TO.to_grid(self.p0, self.grid))).planner
+
+        TO.OnboardTTA.update = update_union
     if freeze is not None:  # round 11: late updates cannot pay back: the map flown at step F x B stays
         orig_update_f = TO.OnboardTTA.update
 
