@@ -28,7 +28,8 @@ Round 11 key: mix=X (soft acceptance: an accepted map, the step's or the fallbac
 w * its map + (1 - w) * the query's, w = sigmoid(gain - X): the two maps' posterior weights with prior odds e^-X; the
 acceptance and revert tests are unchanged and still see the unmixed map); freeze=F (no TTA update after step F x the
 budget: the map flown then stays to the end); union=1 (an accepted map reaches the planner as max(its map, the query's),
-cell by cell: TTA may raise a habitat the query missed but never lower one the query saw).
+cell by cell: TTA may raise a habitat the query missed but never lower one the query saw); union=2 (the same flight -
+the IS planner gets the union - with the bench's RMSE read on the kept map, the estimate, instead of the map flown).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for the next default's test.
 """
 import json
@@ -335,9 +336,24 @@ def main() -> None:
             if out is None or h is None or h.reason != "accepted":
                 return out
             kept = self.last_scores if h.source == "step" else self.fallback.last_scores
-            return SM.from_probabilities(np.maximum(kept.probabilities, TO.to_grid(self.p0, self.grid))).planner
+            flown = SM.from_probabilities(np.maximum(kept.probabilities, TO.to_grid(self.p0, self.grid))).planner
+            if union == 1:
+                return flown
+            union_of[id(out)] = (out, flown)  # union=2: the episode keeps (and RMSEs) the kept map, IS flies the union
+            return out
 
         TO.OnboardTTA.update = update_union
+        union_of: dict = {}
+        if union == 2:
+            from onboard.planners.info_surfing import InformationSurfingPlanner as ISP
+
+            orig_update_map = ISP.update_map
+
+            def update_map_u(self, score_map, state):
+                kept_map, flown = union_of.pop(id(score_map), (None, None))
+                orig_update_map(self, flown if kept_map is score_map else score_map, state)
+
+            ISP.update_map = update_map_u
     if freeze is not None:  # round 11: late updates cannot pay back: the map flown at step F x B stays
         orig_update_f = TO.OnboardTTA.update
 
