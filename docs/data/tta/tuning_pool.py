@@ -1,8 +1,8 @@
 import sys, numpy as np
 # Round 11: pooled paired differences over tuning seeds of one ARM against REF and against no TTA (/tmp/t13 files).
+# python docs/data/tta/tuning_pool.py PREFIX_FMT ARM REF SEEDS..., e.g.
 # python docs/data/tta/tuning_pool.py "in_{s}_200_r1_fp0_b384_" hru2 hr 105 106 107 108 109 110 111 112
 from pathlib import Path
-# usage: pool.py PREFIX_FMT ARM REF seeds...   PREFIX_FMT like in_{s}_200_r1_fp0_b384_
 fmt, arm, ref = sys.argv[1], sys.argv[2], sys.argv[3]
 seeds = [s for s in sys.argv[4:] if (Path("/tmp/t13") / (fmt.format(s=s) + arm + ".npy")).exists()]
 def load(a): return np.concatenate([np.load(f"/tmp/t13/{fmt.format(s=s)}{a}.npy") for s in seeds])

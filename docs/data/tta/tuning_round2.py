@@ -308,42 +308,43 @@ def main() -> None:
             return orig_gain(self, p, idx, counts) if self.move(p) <= max_move else -np.inf
 
         TO.OnboardTTA.gain = gain
-    if mix is not None:  # round 11: soft acceptance (the planner flies the two maps' posterior mixture)
-        from onboard.core.scoremap import ScoreMap
+    from onboard.core.scoremap import ScoreMap
 
+    def accepted_map(self):  # round 11: the map this update kept (the step's or the fallback's), else None
+        h = self.history[-1] if self.history else None
+        if h is None or h.reason != "accepted":
+            return None, None
+        return h, self.last_scores if h.source == "step" else self.fallback.last_scores
+
+    if mix is not None:  # round 11: soft acceptance (the planner flies the two maps' posterior mixture)
         orig_update_m = TO.OnboardTTA.update
 
         def update_mix(self, samples, step):
             out = orig_update_m(self, samples, step)
-            h = self.history[-1] if self.history else None
-            if out is None or h is None or h.reason != "accepted" or h.gain is None:
+            h, kept = accepted_map(self)
+            if out is None or kept is None or h.gain is None:
                 return out  # rejected (the current, mixed map stays) or reverted (the query's)
-            kept = self.last_scores if h.source == "step" else self.fallback.last_scores
             w = 1.0 / (1.0 + np.exp(-(float(h.gain) - float(mix))))
-            self.mix_w = getattr(self, "mix_w", []) + [w]
             p = w * kept.probabilities + (1.0 - w) * TO.to_grid(self.p0, self.grid)
             return ScoreMap.from_probabilities(p).planner
 
         TO.OnboardTTA.update = update_mix
     if union:  # round 11: TTA only adds to the query's map (raises missed habitats, never lowers seen ones)
-        from onboard.core.scoremap import ScoreMap as SM
-
         orig_update_u = TO.OnboardTTA.update
+        union_of: dict = {}  # union=2: id(kept planner map) -> (that map, the union flown instead)
 
         def update_union(self, samples, step):
             out = orig_update_u(self, samples, step)
-            h = self.history[-1] if self.history else None
-            if out is None or h is None or h.reason != "accepted":
+            _, kept = accepted_map(self)
+            if out is None or kept is None:
                 return out
-            kept = self.last_scores if h.source == "step" else self.fallback.last_scores
-            flown = SM.from_probabilities(np.maximum(kept.probabilities, TO.to_grid(self.p0, self.grid))).planner
+            flown = ScoreMap.from_probabilities(np.maximum(kept.probabilities, TO.to_grid(self.p0, self.grid))).planner
             if union == 1:
                 return flown
             union_of[id(out)] = (out, flown)  # union=2: the episode keeps (and RMSEs) the kept map, IS flies the union
             return out
 
         TO.OnboardTTA.update = update_union
-        union_of: dict = {}
         if union == 2:
             from onboard.planners.info_surfing import InformationSurfingPlanner as ISP
 
