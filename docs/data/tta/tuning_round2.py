@@ -30,6 +30,7 @@ acceptance and revert tests are unchanged and still see the unmixed map); freeze
 budget: the map flown then stays to the end); union=1 (an accepted map reaches the planner as max(its map, the query's),
 cell by cell: TTA may raise a habitat the query missed but never lower one the query saw); union=2 (the same flight -
 the IS planner gets the union - with the bench's RMSE read on the kept map, the estimate, instead of the map flown).
+Round 12 key: planner=rl (the arm flies the rl planner; file names gain _rl; union=2 hands rl the union as it does IS).
 Seeds 5000 and 6000 are test seeds too; 7000 is kept for the next default's test.
 """
 import json
@@ -79,6 +80,7 @@ def main() -> None:
     beat_hab = params.pop("beat_hab", None)  # round 10: the perfect sensor's step must beat the habitat refit by x nats
     freeze = params.pop("freeze", None)  # round 11: no update after step freeze x budget (the map then stays)
     union = int(params.pop("union", 0))  # round 11: the planner flies max(accepted map, query's map)
+    planner = str(params.pop("planner", "is"))  # round 12: the rl planner too (file names gain _rl)
     mix = params.pop("mix", None)  # round 11: an accepted map reaches the planner mixed with the query's, w = sigmoid(gain - x)
     import torch
 
@@ -347,14 +349,16 @@ def main() -> None:
         TO.OnboardTTA.update = update_union
         if union == 2:
             from onboard.planners.info_surfing import InformationSurfingPlanner as ISP
+            from onboard.planners.rl import RLPlanner
 
-            orig_update_map = ISP.update_map
+            cls = RLPlanner if planner == "rl" else ISP
+            orig_update_map = cls.update_map
 
             def update_map_u(self, score_map, state):
                 kept_map, flown = union_of.pop(id(score_map), (None, None))
                 orig_update_map(self, flown if kept_map is score_map else score_map, state)
 
-            ISP.update_map = update_map_u
+            cls.update_map = update_map_u
     if freeze is not None:  # round 11: late updates cannot pay back: the map flown at step F x B stays
         orig_update_f = TO.OnboardTTA.update
 
@@ -363,8 +367,8 @@ def main() -> None:
 
         TO.OnboardTTA.update = update_freeze
     extra = {"tta_mode": "onboard", "detector_recall": recall, "detector_fp_rate": fp}
-    opts = BenchOptions("synth", split, "is", budget, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
-    det = f"r{recall:g}_fp{fp:g}" + ("" if budget == 256 else f"_b{budget}")
+    opts = BenchOptions("synth", split, planner, budget, seed=seed, tta=(arm != "none"), tta_scope="mlp", extra=extra)
+    det = f"r{recall:g}_fp{fp:g}" + ("" if budget == 256 else f"_b{budget}") + ("" if planner == "is" else f"_{planner}")
     tag = f"{split}_{seed}_{n}_{det}_{arm}"
     t = time.time()
     res = []
