@@ -17,7 +17,7 @@ from typing import Any
 
 from onboard.config_yaml import ConfigError, _read_yaml, _Section, read_dataclass, rule
 from onboard.core.grid import FRAME_PX, GRID_N
-from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
+from onboard.core.sppp import DEFAULT_TTA_MODE, FLIGHT_RULE, FLIGHT_RULES, TTA_MODES
 from onboard.device_profile import (  # noqa: F401  (re-exported: the config API in one place)
     BUDGET_KEYS,
     DEFAULT_PROFILE,
@@ -98,6 +98,8 @@ class TTAConfig:
     on_positive: bool = True
     # onboard (robust: habitat offsets, accepted only if they explain the data better) | reference (the paper's step)
     mode: str = field(default=DEFAULT_TTA_MODE, metadata=rule(choices=TTA_MODES))
+    # the onboard mode's flight rule: union (the planner flies max(adapted map, query's map)) | estimate
+    flight: str = field(default=FLIGHT_RULE, metadata=rule(choices=FLIGHT_RULES))
 
 
 @dataclass(frozen=True)

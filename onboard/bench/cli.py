@@ -24,7 +24,7 @@ from rich.table import Table
 from onboard.bench.journal import Journal, JournaledResults
 from onboard.bench.suites import DEFAULT_SCOPE, SUITES, BenchOptions, episodes, run_one, validate
 from onboard.core.metrics import BENCH_FIGURES, EpisodeMetrics, aggregate
-from onboard.core.sppp import DEFAULT_TTA_MODE, TTA_MODES
+from onboard.core.sppp import DEFAULT_TTA_MODE, FLIGHT_RULE, FLIGHT_RULES, TTA_MODES
 from onboard.errors import UserError
 from onboard.planners import PLANNERS
 
@@ -105,6 +105,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "when a kept one stops explaining them, and while it keeps none the habitat fit while that passes; "
         "reference: the paper's procedure (one Adam step from the base weights, scope full); habitat: one "
         "logit offset per habitat cluster (docs/tta.md)",
+    )
+    p.add_argument(
+        "--tta-flight",
+        default=None,
+        choices=FLIGHT_RULES,
+        help="the onboard mode's flight rule: union (default) - the planner flies max(adapted map, query's "
+        "map), so TTA raises habitats the query missed but never lowers one it saw, and the RMSE columns "
+        "score the adapted map; estimate - the planner flies the adapted map itself",
     )
     p.add_argument(
         "--tta-scope",
@@ -284,6 +292,8 @@ def run_bench(
         summary["tta_scope"] = opts.tta_scope
         summary["tta_lr_scale"] = opts.extra.get("lr_scale")
         summary["tta_mode"] = opts.extra.get("tta_mode", DEFAULT_TTA_MODE)
+        if summary["tta_mode"] == "onboard":
+            summary["tta_flight"] = opts.extra.get("tta_flight", FLIGHT_RULE)
     if opts.suite == "synth":
         summary["detector_recall"] = opts.extra.get("detector_recall", 1.0)
         summary["detector_fp_per_step"] = opts.extra.get("detector_fp_rate", 0.0)
@@ -315,6 +325,7 @@ def run(args: argparse.Namespace) -> int:
             "lr_scale": args.lr_scale,
             "last_k": args.last_k,
             "tta_mode": args.tta_mode,
+            **({"tta_flight": args.tta_flight} if args.tta_flight else {}),
             "detector_recall": args.detector_recall,
             "detector_fp_rate": args.detector_fp_rate,
         },

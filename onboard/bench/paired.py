@@ -10,7 +10,9 @@ figure went higher and lower (for RMSE, lower is better).
 
 Bottom 5 % / 2 % are paired on the same episodes: the subset is chosen by the initial map's
 quality at the targets, which both arms share. RMSE also gets the arm's own last-minus-first
-difference (did adaptation bring the map nearer the ground truth in this arm?).
+difference (did adaptation bring the map nearer the ground truth in this arm?), and the map the
+planner flew at the end beside the estimate (`rmse_flown_last`: the onboard mode's union flight
+rule flies another map than the estimate that rmse_* score).
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ def paired_report(arm: Sequence[EpisodeMetrics], base: Sequence[EpisodeMetrics])
     out["explored_pct"] = mean_ci(
         [100.0 * (a.explored_frac - b.explored_frac) for a, b in zip(arm, base, strict=True)]
     )
-    for key in ("rmse_mid", "rmse_last"):
+    for key in ("rmse_mid", "rmse_last", "rmse_flown_last"):
         out[key] = mean_ci(
             [
                 None

@@ -8,7 +8,7 @@ new map if it passes the guard. The onboard runtime runs the same engine asynchr
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -16,11 +16,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from onboard.bench.episode_runner import Adapter, run_episode
+from onboard.bench.episode_runner import run_episode
 from onboard.core.grid import nearest_cell
 from onboard.core.metrics import EpisodeMetrics, steps_to_first
-from onboard.core.scoremap import planner_map_problem
-from onboard.core.sppp import DEFAULT_TTA_MODE, should_trigger, tta_samples
+from onboard.core.scoremap import NewMap, planner_map_problem
+from onboard.core.sppp import DEFAULT_TTA_MODE, FLIGHT_RULE, should_trigger, tta_samples
 from onboard.errors import UserError
 from onboard.planners import make_planner
 from onboard.sim.synthavs.detector import DetectorModel, EpisodeDetector
@@ -102,7 +102,8 @@ class SynthFlight:
 
     metrics: EpisodeMetrics
     state: EpisodeState
-    maps: list[np.ndarray]  # the planner maps flown: the query's, then every one TTA applied
+    # the planner maps flown: the query's, then every one TTA applied (NewMap.flown)
+    maps: list[np.ndarray]
 
 
 def fly_synth_episode(job: SynthJob, opts: BenchOptions) -> SynthFlight:
@@ -127,10 +128,10 @@ def fly_synth_episode(job: SynthJob, opts: BenchOptions) -> SynthFlight:
     if adapter is not None:
         adapt = adapter
 
-        def adapter(state: EpisodeState) -> np.ndarray | None:
+        def adapter(state: EpisodeState) -> NewMap | None:
             new = adapt(state)
             if new is not None:
-                maps.append(new)
+                maps.append(new.flown)
             return new
 
     planner = make_planner(opts.planner)
@@ -176,17 +177,20 @@ def _tta_engine(
         last_k=int(opts.extra.get("last_k", 1)),
         seed=opts.seed,
         fp_per_step=detector_model(opts).fp_per_step,
+        flight=opts.extra.get("tta_flight", FLIGHT_RULE),
         **kwargs,
     )
 
 
-def _adapter(engine: Engine | None, detector: EpisodeDetector) -> Adapter:
+def _adapter(engine: Engine | None, detector: EpisodeDetector) -> Callable[[EpisodeState], NewMap | None]:
     """Called after every step: the detector reports on the new cell (the start cell on the first
     call), and on a trigger the engine adapts on every sample so far. The perfect detector's counts
     are the episode's own (new targets per step); otherwise the confidence-weighted reports."""
+    from onboard.vision.tta_onboard import new_map_of
+
     last = {"step": 0}
 
-    def adapt(state: EpisodeState) -> np.ndarray | None:
+    def adapt(state: EpisodeState) -> NewMap | None:
         while len(detector.true_per_step) < len(state.trajectory):
             detector.observe(state.trajectory[len(detector.true_per_step)])
         if engine is None:
@@ -206,6 +210,9 @@ def _adapter(engine: Engine | None, detector: EpisodeDetector) -> Adapter:
         new_map = engine.update(samples, step)
         if new_map is None:  # the engine rejected its update: keep the current map
             return None
-        return new_map if planner_map_problem(new_map, state.n) is None else None  # guard: keep the map
+        new = new_map_of(engine, new_map)  # the planner's map and the engine's estimate beside it
+        if planner_map_problem(new.flown, state.n) or planner_map_problem(new.estimate, state.n):
+            return None  # guard: keep the map
+        return new
 
     return adapt

@@ -37,6 +37,9 @@ class EpisodeMetrics:
     rmse_first: float | None = None
     rmse_mid: float | None = None
     rmse_last: float | None = None
+    # the map the planner flew at the end (the onboard union flight rule flies another map than the
+    # estimate that rmse_* score; else the same figure)
+    rmse_flown_last: float | None = None
     bound_frac: float | None = None  # avs-gt: found fraction of the path-free bound (top B+1 cells)
 
 

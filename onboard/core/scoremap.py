@@ -115,6 +115,16 @@ def map_is_valid(values: np.ndarray, min_range: float = MIN_VALID_RANGE) -> bool
     return map_problem(np.asarray(values), min_range=min_range) is None
 
 
+@dataclass(frozen=True, eq=False)
+class NewMap:
+    """A new map's two planner maps: `flown`, what the planner flies from now on, and `estimate`,
+    the adapted map itself (the bench's RMSE, the flight's maps/estimate_NNNN.npy). They are one
+    map unless the onboard TTA flies the union of its estimate and the query's map."""
+
+    flown: np.ndarray
+    estimate: np.ndarray
+
+
 @dataclass(frozen=True)
 class ScoreMap:
     """Raw patch probabilities (grid x grid, for the SPPP loss and RMSE) and the planner map."""

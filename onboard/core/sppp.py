@@ -40,6 +40,11 @@ TRIGGER_PERIOD = 20
 # the samples gains a margin over the query's map; "habitat" = one logit offset per habitat cluster.
 TTA_MODES = ("onboard", "habitat", "reference")
 DEFAULT_TTA_MODE = "onboard"
+# The onboard mode's flight rule (issue 13 round 12, tuning seeds only; onboard/vision/tta_onboard.py):
+# "union" - the planner flies max(estimate, query's map), the estimate is what is scored and recorded;
+# "estimate" - the planner flies the estimate itself (rounds 2-11).
+FLIGHT_RULES = ("union", "estimate")
+FLIGHT_RULE = "union"
 
 Sample = tuple[tuple[int, int], float]  # (cell, count: new targets, or their summed confidences)
 

@@ -19,7 +19,7 @@ from onboard.clock import Clock, RealClock, SimClock
 from onboard.config import AreaConfig, MissionConfig
 from onboard.core.episode import Cell
 from onboard.core.grid import GRID_N, GeoBounds, GeoGrid, nearest_cell
-from onboard.core.sppp import Sample
+from onboard.core.sppp import FLIGHT_RULE, Sample
 from onboard.device_profile import DeviceProfile
 from onboard.errors import UserError
 from onboard.perception.detections import DetectionSource
@@ -186,7 +186,9 @@ def build_parts(
     if base.problem() is not None:
         raise UserError(f"the model's initial map is unusable: {base.problem()}")
     tta_update = (
-        build_tta(encoder, query, profile, cfg.tta.mode, cfg.detections.false_positives_per_step)
+        build_tta(
+            encoder, query, profile, cfg.tta.mode, cfg.detections.false_positives_per_step, cfg.tta.flight
+        )
         if cfg.tta.enabled
         else None
     )
@@ -236,20 +238,23 @@ def build_tta(
     profile: DeviceProfile,
     mode: str = "onboard",
     fp_per_step: float = 0.0,
+    flight: str = FLIGHT_RULE,
 ) -> MapUpdate:
-    """The TTA update function for the scheduler's worker: samples, step -> planner map, or
-    Rejected(reason, gain) when the onboard mode rejects its update (the scheduler keeps the map). The bench builds
+    """The TTA update function for the scheduler's worker: samples, step -> NewMap (the map the
+    planner flies and the engine's estimate: onboard/vision/tta_onboard.py new_map_of), Reverted,
+    or Rejected(reason, gain) when the onboard mode rejects its update (the scheduler keeps the map). The bench builds
     its engines with the same make_engine (reference mode: the profile's scope, as `full` needs the
     whole encoder's weights and the tile)."""
     import torch
 
-    from onboard.vision.tta_onboard import make_engine
+    from onboard.vision.tta_onboard import make_engine, new_map_of
 
     engine = make_engine(
         encoder,
         query,
         mode=mode,
         fp_per_step=fp_per_step,
+        flight=flight,
         scope=profile.tta.scope,
         precision=profile.tta.precision,
     )
@@ -276,7 +281,7 @@ def build_tta(
                 return Rejected(last.reason, gain)
             if last is not None and last.reason == "reverted":  # back to the query's map: say so
                 return Reverted(new_map, gain)
-            return new_map
+            return new_map_of(engine, new_map)  # the planner's map, and the estimate where another
 
         def warm_up(self, cell: tuple[int, int]) -> None:
             """One real update at `cell`, the engine put back as it was."""

@@ -348,10 +348,11 @@ class MissionRunner:
         new = self.scheduler.take_new_map(self.state.steps_taken)
         if new is None:
             return
-        self.current_map = new
-        self.p.planner.update_map(new, self.state)
+        self.current_map = new.flown
+        self.p.planner.update_map(new.flown, self.state)
         self.map_versions.append(self.state.steps_taken)
-        self.publish(MapApplied(self.state.steps_taken, new))
+        estimate = None if new.estimate is new.flown else new.estimate
+        self.publish(MapApplied(self.state.steps_taken, new.flown, estimate))
 
     async def _react(self, reason: Reason, detail: str) -> None:
         self.end_reason, self.end_detail = reason, detail

@@ -77,10 +77,12 @@ class StepTaken:
 
 @dataclass(frozen=True, eq=False)
 class MapApplied:
-    """The planner's map from `step` on (step 0: the initial map)."""
+    """The planner's map from `step` on (step 0: the initial map), and TTA's estimate behind it
+    where the planner flies another map (the onboard mode's union flight rule; None: the same)."""
 
     step: int
     score_map: np.ndarray
+    estimate: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

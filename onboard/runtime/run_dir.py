@@ -5,6 +5,8 @@ runs/demo/
   checkpoint.json   the state --resume continues from (replaced atomically after each step)
   track.csv         t_s,lat,lon,rel_alt_m about every 2 s of flight (appended)
   maps/map_NNNN.npy each planner map, named by the step it was applied at (0: the first)
+  maps/estimate_NNNN.npy  TTA's estimate behind map_NNNN where the planner flies another map
+                    (the onboard mode's union flight rule: max(estimate, query's map))
   summary.json, map_start.png, map_end.png, mission.gif, mission.geojson   (written at the end)
 """
 
@@ -43,6 +45,9 @@ class RunDir:
 
     def map_file(self, step: int) -> Path:
         return self.maps / f"map_{step:04d}.npy"
+
+    def estimate_file(self, step: int) -> Path:
+        return self.maps / f"estimate_{step:04d}.npy"
 
     @property
     def summary(self) -> Path:

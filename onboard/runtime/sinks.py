@@ -120,18 +120,24 @@ def read_track(path: Path) -> list[tuple[float, float, float, float]]:
     return out
 
 
+def _save_atomic(p: Path, values: np.ndarray) -> None:
+    tmp = p.with_name(f".{p.name}.tmp.npy")
+    np.save(tmp, np.asarray(values, dtype=np.float64))
+    tmp.replace(p)
+
+
 class MapFiles:
-    """maps/map_NNNN.npy for every applied map (replaced atomically: a kill leaves old or new)."""
+    """maps/map_NNNN.npy for every applied map, and maps/estimate_NNNN.npy for TTA's estimate
+    behind it where that is another map (replaced atomically: a kill leaves old or new)."""
 
     def __init__(self, run_dir: RunDir) -> None:
         self.run_dir = run_dir
 
     def __call__(self, record: Record) -> None:
         if isinstance(record, MapApplied):
-            p = self.run_dir.map_file(record.step)
-            tmp = p.with_name(f".{p.name}.tmp.npy")
-            np.save(tmp, np.asarray(record.score_map, dtype=np.float64))
-            tmp.replace(p)
+            if record.estimate is not None:  # first: a map file is never there without its estimate
+                _save_atomic(self.run_dir.estimate_file(record.step), record.estimate)
+            _save_atomic(self.run_dir.map_file(record.step), record.score_map)
 
     def load(self, step: int) -> np.ndarray:
         return np.asarray(np.load(self.run_dir.map_file(step)), dtype=np.float64)

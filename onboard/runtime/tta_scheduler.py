@@ -2,7 +2,9 @@
 
 Every `period_steps` steps, or after a step that found a target, the scheduler submits an update
 with all measurements so far to a single worker thread. The planner keeps the last corrected map
-until a new one has arrived in time and passed the guard. An update may also return None: the
+until a new one has arrived in time and passed the guard. An update returns a planner map, or a
+NewMap (the map the planner flies and the engine's estimate beside it: the onboard mode's union
+flight rule), and take_new_map hands out a NewMap either way. An update may also return None: the
 onboard TTA mode rejected it (it did not explain the observations better by its margin); that is logged
 as `tta_rejected`, is not a fallback, and the last map stays. An update that misses the deadline
 (real seconds, measured from submission), raises, or fails the guard is dropped and logged, and
@@ -26,7 +28,7 @@ from typing import TypeAlias
 import numpy as np
 
 from onboard.core.grid import GRID_N
-from onboard.core.scoremap import planner_map_problem
+from onboard.core.scoremap import NewMap, planner_map_problem
 from onboard.core.sppp import Sample, should_trigger
 from onboard.runtime.records import JsonDict
 
@@ -48,7 +50,7 @@ class Reverted:
     detail: dict[str, float | None] = field(default_factory=dict)
 
 
-UpdateResult: TypeAlias = np.ndarray | Rejected | Reverted | None  # None: rejected, no reason
+UpdateResult: TypeAlias = np.ndarray | NewMap | Rejected | Reverted | None  # None: rejected, no reason
 # The worker's update. build_tta's also has warm_up(cell): one real update, the engine put back
 # as it was (TTAScheduler.warm_up runs it before take-off; a plain function gets a zero-count call).
 MapUpdate = Callable[[list[Sample], int], UpdateResult]
@@ -129,7 +131,7 @@ class TTAScheduler:
         self.clock = clock  # real seconds: deadlines bound compute (injected: tests run a fake one)
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tta-worker")
         self._running: asyncio.Future[UpdateResult] | None = None
-        self._ready: tuple[_Job, np.ndarray] | None = None
+        self._ready: tuple[_Job, NewMap] | None = None
         self._deferred = False
         self._next_id = 0
         self.last_submit_step = last_submit_step
@@ -182,8 +184,9 @@ class TTAScheduler:
         )
         return latency
 
-    def take_new_map(self, step: int) -> np.ndarray | None:
-        """The newest guarded map, once, at a step boundary (None if nothing new)."""
+    def take_new_map(self, step: int) -> NewMap | None:
+        """The newest guarded map (the planner's and the estimate), once, at a step boundary (None
+        if nothing new)."""
         if self._ready is None:
             return None
         job, m = self._ready
@@ -274,11 +277,14 @@ class TTAScheduler:
             self.stats.reverted += 1
             self.log("tta_reverted", job=job.id, step=job.step, **result.detail)
             result = result.planner_map
-        problem = planner_map_problem(result, self.n)
+        new = result if isinstance(result, NewMap) else NewMap(result, result)
+        problem = planner_map_problem(new.flown, self.n) or planner_map_problem(new.estimate, self.n)
         if problem is not None:
             self._fallback(job, "guard", latency, problem)
             return
         self.stats.completed += 1
         self.stats.latencies_s.append(latency)
         self.log("tta_completed", job=job.id, step=job.step, latency_s=round(latency, 4))
-        self._ready = (job, np.asarray(result, dtype=np.float64).copy())
+        flown = np.asarray(new.flown, dtype=np.float64).copy()
+        estimate = flown if new.estimate is new.flown else np.asarray(new.estimate, dtype=np.float64).copy()
+        self._ready = (job, NewMap(flown, estimate))

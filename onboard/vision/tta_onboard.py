@@ -2,6 +2,7 @@
 
     engine = make_engine(encoder, query, mode="onboard")   # or mode="reference" (onboard/vision/tta.py)
     planner_map = engine.update(samples, step)             # None: rejected, keep the current map
+    new = new_map_of(engine, planner_map)                  # .flown (the planner's) and .estimate
 
 `onboard` (OnboardTTA): an SPPP-loss step of scope `mlp` (the gradient's direction for the perfect
 sensor, the reference sign step for a noisy detector), kept only when its map explains every
@@ -9,7 +10,8 @@ sample so far better than the query's map by a margin under the scale-free SPPP 
 (onboard/core/sppp.py; the detector's false-positive floor, gains in report units for
 confidence-weighted counts), with its own margin for a noisy detector and a revert to the
 query's map when a kept map stops explaining the samples; while the step keeps no map, the
-habitat fit below may replace the query's map, and gives it back when a refit no longer passes.
+habitat fit below may replace the query's map, and gives it back when a refit no longer passes;
+the planner flies max(kept map, query's map) and the kept map is the estimate (FLIGHT_RULE).
 `habitat` (HabitatTTA): one logit offset per habitat cluster fitted by damped Newton. The bench
 (onboard/bench/synth_suite.py) and the flight (onboard/runtime/assemble.py build_tta) both build
 their engines with make_engine.
@@ -25,9 +27,11 @@ import numpy as np
 import torch
 
 from onboard.core.regions import kmeans
-from onboard.core.scoremap import ScoreMap, to_grid
+from onboard.core.scoremap import NewMap, ScoreMap, to_grid
 from onboard.core.sppp import (
     DEFAULT_TTA_MODE,
+    FLIGHT_RULE,
+    FLIGHT_RULES,
     LOG_EPS,
     TTA_MODES,
     Sample,
@@ -234,8 +238,12 @@ class OnboardTTA:
     reference sign step). While the step keeps no map of its own, `fallback` (HabitatTTA: one
     logit offset per habitat cluster) fits the same samples and its map, when it passes its own
     margin, replaces the query's; a fallback map that a later refit no longer passes gives way to
-    the query's again (HabitatTTA `revert`). Defaults: docs/tta.md "Tuning" (issue 13 rounds 2, 6
-    and 8; tuning seeds only).
+    the query's again (HabitatTTA `revert`). `flight`: "union" - a kept map (the step's or the
+    fallback's) is the estimate, and the map returned for the planner is max(estimate, query's
+    map) in probability space, cell by cell, so TTA raises habitats the query missed but never
+    lowers one it saw; "estimate" - the planner flies the estimate. `estimate` is always the
+    planner map of the engine's current estimate (the query's until a map is kept). Defaults:
+    docs/tta.md "Tuning" (issue 13 rounds 2, 6, 8 and 12; tuning seeds only).
     """
 
     mode = "onboard"
@@ -258,7 +266,12 @@ class OnboardTTA:
         fallback: HabitatTTA | None = None,
         direction: str | None = None,
         noisy_direction: str = NOISY_DIRECTION,
+        flight: str = FLIGHT_RULE,
     ) -> None:
+        if flight not in FLIGHT_RULES:
+            raise UserError(
+                f"unknown onboard TTA flight rule {flight!r}; choose one of {', '.join(FLIGHT_RULES)}"
+            )
         if min_gain < 0 or fp_per_step < 0 or move_cost < 0:
             raise UserError("onboard TTA needs min_gain >= 0, fp_per_step >= 0 and move_cost >= 0")
         for ts in (scales, noisy_scales):
@@ -289,9 +302,12 @@ class OnboardTTA:
                 f"onboard TTA's habitat fallback is {fallback.grid}x{fallback.grid}, not {self.grid}"
             )
         self.fallback = fallback
+        self.flight = flight
         self.history: list[UpdateRecord] = []
         # the step's map kept now (None: the query's map, or the fallback's)
         self.last_scores: ScoreMap | None = None
+        self.query_scores = ScoreMap.from_probabilities(to_grid(self.p0, self.grid))
+        self.estimate: np.ndarray = self.query_scores.planner  # the planner map of the current estimate
 
     def gain(self, p: np.ndarray, idx: np.ndarray, counts: np.ndarray) -> float:
         """Log-likelihood of the samples under patch scores p minus under the query's (nats, in
@@ -313,11 +329,31 @@ class OnboardTTA:
         while no map of its own is kept, the habitat `fallback` (if any) fits the same samples, and
         its record follows the step's in `history`."""
         new_map = self._step_update(samples, step)
-        if new_map is not None or self.last_scores is not None or self.fallback is None:
-            return new_map  # the step's new map or its revert, or the step's kept map stays
-        fallback_map = self.fallback.update(samples, step)
-        self.history.append(self.fallback.history[-1])
-        return fallback_map
+        if new_map is None and self.last_scores is None and self.fallback is not None:
+            new_map = self.fallback.update(samples, step)  # the step keeps no map: the fallback's fit
+            self.history.append(self.fallback.history[-1])
+        if new_map is None:
+            return None  # rejected: the current map (and estimate) stays
+        self.estimate = new_map
+        kept = self._accepted_scores()
+        if self.flight == "union" and kept is not None:
+            return ScoreMap.from_probabilities(
+                np.maximum(kept.probabilities, self.query_scores.probabilities)
+            ).planner
+        return new_map
+
+    def _accepted_scores(self) -> ScoreMap | None:
+        """The map this update kept, the step's or the fallback's (None: it went back to the query's)."""
+        record = self.history[-1]
+        if record.reason != "accepted":
+            return None
+        return (
+            self.last_scores
+            if record.source == "step"
+            else self.fallback.last_scores
+            if self.fallback
+            else None
+        )
 
     def _step_update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         idx, counts = sample_indices(samples, self.grid)
@@ -368,6 +404,7 @@ class OnboardTTA:
             self.engine.restore_base()
         if self.fallback is not None:
             self.fallback.warm_up(cell)
+        self.estimate = self.query_scores.planner
 
     def margin(self, counts: np.ndarray) -> float:
         """The acceptance margin (nats): `noisy_min_gain` for a detector that is not the perfect
@@ -421,6 +458,7 @@ def rule_constants() -> dict[str, Any]:
         "direction": ONBOARD_DIRECTION,
         "noisy_direction": NOISY_DIRECTION,
         "habitat": [HABITAT_REGIONS, PRIOR_PRECISION, MIN_GAIN_NATS],
+        "flight": FLIGHT_RULE,
     }
 
 
@@ -430,6 +468,7 @@ def make_engine(
     mode: str = DEFAULT_TTA_MODE,
     fp_per_step: float = 0.0,
     habitat_fallback: bool = HABITAT_FALLBACK,
+    flight: str = FLIGHT_RULE,
     **reference: Any,
 ) -> TTAEngine | OnboardTTA | HabitatTTA:
     """The TTA engine of a mode; the bench and the flight both build theirs here.
@@ -442,7 +481,8 @@ def make_engine(
     encoder), last_k, full_model, pixels, regions, seed, precision.
     onboard: the same reference engine inside OnboardTTA's acceptance test (default scope `mlp`),
     with HabitatTTA as its fallback unless `habitat_fallback` is False (its kept map reverts to the
-    query's when a refit misses its margin: HABITAT_REVERT).
+    query's when a refit misses its margin: HABITAT_REVERT), and the flight rule `flight`
+    (FLIGHT_RULES; the other modes fly their map).
     habitat: HabitatTTA with the detector's false-positive rate (the reference keywords do not
     apply to it and are ignored)."""
     if mode not in TTA_MODES:
@@ -461,4 +501,10 @@ def make_engine(
         if habitat_fallback
         else None
     )
-    return OnboardTTA(engine, base.probabilities, fp_per_step=fp_per_step, fallback=fallback)
+    return OnboardTTA(engine, base.probabilities, fp_per_step=fp_per_step, fallback=fallback, flight=flight)
+
+
+def new_map_of(engine: TTAEngine | OnboardTTA | HabitatTTA, flown: np.ndarray) -> NewMap:
+    """The map an engine's update returned for the planner, with the engine's estimate beside it
+    (one map but for OnboardTTA flying the union)."""
+    return NewMap(flown, engine.estimate if isinstance(engine, OnboardTTA) else flown)

@@ -54,6 +54,16 @@ def test_paired_report_differences_per_figure():
     assert r["found_pct_bot5"]["n"] == 1 and r["found_pct_bot5"]["mean"] == pytest.approx(10.0)
     assert r["rmse_last"]["mean"] == pytest.approx(-0.05) and r["rmse_last"]["lower"] == 4
     assert r["rmse_last_minus_first"]["mean"] == pytest.approx(-0.05)
+    assert r["rmse_flown_last"]["n"] == 0  # no flown-map RMSE recorded: no difference made up
+
+
+def test_the_flown_maps_rmse_is_paired_beside_the_estimates():
+    """The union flight rule: rmse_last scores the estimate, rmse_flown_last the map flown."""
+    base = [dataclasses.replace(_ep(0.5, q), rmse_flown_last=0.3) for q in (0.1, 0.2, 0.3)]
+    arm = [dataclasses.replace(_ep(0.5, q, rmse_last=0.25), rmse_flown_last=0.32) for q in (0.1, 0.2, 0.3)]
+    r = paired_report(arm, base)
+    assert r["rmse_last"]["mean"] == pytest.approx(-0.05)
+    assert r["rmse_flown_last"]["mean"] == pytest.approx(0.02) and r["rmse_flown_last"]["higher"] == 3
 
 
 def test_paired_report_refuses_arms_that_are_not_the_same_episodes():

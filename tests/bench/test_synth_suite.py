@@ -69,3 +69,25 @@ def test_detector_options():
     assert (m.recall, m.fp_per_step) == (0.8, 0.02)
     with pytest.raises(UserError, match="recall"):
         detector_model(SimpleNamespace(extra={"detector_recall": 0.0}))
+
+
+def test_the_adapter_hands_the_planner_the_engines_map_and_its_estimate_beside_it():
+    """A plain engine's map is flown and scored alike (NewMap of one map); a union engine's
+    estimate comes beside it (onboard/vision/tta_onboard.new_map_of)."""
+    targets = _two_targets()
+    st = EpisodeState(targets=targets, start=(5, 5), budget=5)
+    st.step((5, 6))
+    new = _adapter(_FakeEngine(), EpisodeDetector(DetectorModel(), targets))(st)
+    assert new is not None and new.estimate is new.flown
+
+
+def test_a_map_that_fails_the_guard_is_not_applied():
+    class _Bad(_FakeEngine):
+        def update(self, samples, step):
+            super().update(samples, step)
+            return np.full((24, 24), np.nan)
+
+    targets = _two_targets()
+    st = EpisodeState(targets=targets, start=(5, 5), budget=5)
+    st.step((5, 6))
+    assert _adapter(_Bad(), EpisodeDetector(DetectorModel(), targets))(st) is None

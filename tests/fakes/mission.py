@@ -12,6 +12,7 @@ import numpy as np
 from onboard.clock import SimClock
 from onboard.config import MissionConfig, parse_mission
 from onboard.core.grid import GeoBounds, GeoGrid
+from onboard.core.scoremap import NewMap
 from onboard.perception.detections import SimSensorSource
 from onboard.planners import make_planner
 from onboard.runtime.mission import MissionParts
@@ -55,13 +56,14 @@ def mission_cfg(tmp_path, **overrides) -> MissionConfig:
 
 
 class FakeTTA:
-    """update(samples, step) -> a map peaked where targets were found (or a chosen failure)."""
+    """update(samples, step) -> a map peaked where targets were found (or a chosen failure; "pair":
+    that map flown with another as its estimate)."""
 
     def __init__(self, mode: str = "ok", delay_s: float = 0.005) -> None:
         self.mode, self.delay_s = mode, delay_s
         self.calls: list[tuple[int, int]] = []  # (step, number of samples)
 
-    def __call__(self, samples, step) -> np.ndarray:
+    def __call__(self, samples, step) -> np.ndarray | NewMap:
         self.calls.append((step, len(samples)))
         time.sleep(self.delay_s)
         if self.mode == "raise":
@@ -69,6 +71,8 @@ class FakeTTA:
         m = blob_map(centre=(15.0, 15.0))
         if self.mode == "nan":
             m[3, 4] = np.nan
+        if self.mode == "pair":  # the union flight rule: fly one map, keep another as the estimate
+            return NewMap(m, blob_map(centre=(4.0, 4.0)))
         return m
 
 

@@ -122,7 +122,7 @@ def test_build_tta_tells_accepted_rejected_and_reverted_updates_apart(monkeypatc
     monkeypatch.setattr(tta_onboard, "make_engine", lambda *a, **k: Engine())
     update = build_tta(None, np.zeros(4), load_profile("x86-cpu-2"))  # type: ignore[arg-type]
     accepted, rejected, reverted, both, habitat_reverted = (update([], s) for s in (1, 2, 3, 4, 5))
-    assert accepted is new_map
+    assert accepted.flown is new_map and accepted.estimate is new_map  # NewMap: not an OnboardTTA, one map
     assert rejected == Rejected("not_better", {"gain_nats": 0.2})
     assert both == Rejected("not_better", {"gain_nats": 0.3, "habitat_gain_nats": 0.6})
     assert isinstance(reverted, Reverted) and reverted.planner_map is new_map

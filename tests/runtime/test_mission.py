@@ -92,6 +92,24 @@ def test_mission_flies_budget_applies_tta_and_writes_outputs(tmp_path):
         assert gif.n_frames > 10 and gif.size == (512 + PANEL_PX, HEADER_PX + 512)  # map, legend, header
 
 
+def test_a_map_pair_flies_its_flown_map_and_records_its_estimate(tmp_path):
+    """The union flight rule in the flight: the planner (and maps/map_NNNN.npy, which resume
+    replays) gets the map flown; maps/estimate_NNNN.npy keeps the estimate behind it."""
+    cfg = mission_cfg(tmp_path)
+    runner = MissionRunner(
+        make_parts(cfg, speedup=2000, tta=FakeTTA(mode="pair"), period_steps=5), cfg.output_dir
+    )
+    summary = run(runner)
+    assert summary["end_reason"] == "budget_end" and summary["tta_updates_applied"] >= 3
+    maps = runner.out / "maps"
+    applied = runner.map_versions[1:]
+    assert sorted(p.name for p in maps.glob("estimate_*.npy")) == [f"estimate_{v:04d}.npy" for v in applied]
+    np.testing.assert_allclose(runner.current_map, blob_map(centre=(15.0, 15.0)))
+    for v in applied:
+        np.testing.assert_allclose(np.load(maps / f"map_{v:04d}.npy"), blob_map(centre=(15.0, 15.0)))
+        np.testing.assert_allclose(np.load(maps / f"estimate_{v:04d}.npy"), blob_map(centre=(4.0, 4.0)))
+
+
 def test_found_targets_match_the_reference_sensor(tmp_path):
     """Fusion of the simulated sensor's detections counts exactly what the reference rule finds."""
     cfg = mission_cfg(tmp_path, tta={"enabled": False})

@@ -130,6 +130,18 @@ def test_file_sinks_write_their_own_files(tmp_path):
     np.testing.assert_array_equal(maps.load(3), np.eye(24))
 
 
+def test_a_map_with_its_estimate_writes_both_files(tmp_path):
+    """The union flight rule: maps/map_NNNN.npy is the map flown (resume replays it), and
+    maps/estimate_NNNN.npy the estimate behind it; a plain map writes no estimate file."""
+    run = run_dir(tmp_path)
+    maps = MapFiles(run)
+    maps(MapApplied(5, np.eye(24), 0.5 * np.eye(24)))
+    maps(MapApplied(7, np.eye(24)))
+    assert sorted(p.name for p in run.maps.iterdir()) == ["estimate_0005.npy", "map_0005.npy", "map_0007.npy"]
+    np.testing.assert_array_equal(maps.load(5), np.eye(24))
+    np.testing.assert_array_equal(np.load(run.estimate_file(5)), 0.5 * np.eye(24))
+
+
 def test_progress_sees_each_step():
     steps: list[StepTaken] = []
     sink = Progress(steps.append)

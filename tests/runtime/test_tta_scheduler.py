@@ -189,7 +189,8 @@ def test_an_applied_map_is_handed_out_once_with_its_staleness():
         return first, second, s.stats
 
     first, second, stats = asyncio.run(main())
-    np.testing.assert_array_equal(first, GOOD)
+    assert first is not None and first.estimate is first.flown  # a plain map: flown and estimate are one
+    np.testing.assert_array_equal(first.flown, GOOD)
     assert second is None and stats.applied == 1 and stats.staleness_steps == [2]
 
 
@@ -277,4 +278,48 @@ def test_a_revert_is_logged_and_its_map_applied():
     log, stats, applied = asyncio.run(main())
     event = [f for k, f in log.events if k == "tta_reverted"][0]
     assert event["gain_nats"] == 0.4 and stats.reverted == 1 and stats.rejected == 0
-    assert applied is not None and np.array_equal(applied, query_map)
+    assert applied is not None and np.array_equal(applied.flown, query_map)
+    assert applied.estimate is applied.flown  # a revert's estimate is the query's map it flies
+
+
+def test_a_map_pair_hands_out_both_maps_copied():
+    """The onboard mode's union flight rule returns NewMap(flown, estimate): both come out of
+    take_new_map (copies: the engine may reuse its arrays)."""
+    from onboard.core.scoremap import NewMap
+
+    estimate = GOOD * 0.5
+
+    async def main():
+        log = Log()
+        s = TTAScheduler(Worker(result=NewMap(GOOD, estimate)), 20, 5.0, log)
+        s.on_step(1, samples(1), True)
+        await _until(lambda: "tta_completed" in log.kinds(), "the update")
+        new = s.take_new_map(2)
+        await s.close()
+        return new
+
+    new = asyncio.run(main())
+    assert new is not None and new.flown is not GOOD and new.estimate is not estimate
+    np.testing.assert_array_equal(new.flown, GOOD)
+    np.testing.assert_array_equal(new.estimate, estimate)
+
+
+def test_a_map_pair_with_a_bad_estimate_fails_the_guard():
+    """The guard reads both maps: a NaN estimate is a fallback, and the last map stays."""
+    from onboard.core.scoremap import NewMap
+
+    bad = GOOD.copy()
+    bad[3, 4] = np.nan
+
+    async def main():
+        log = Log()
+        s = TTAScheduler(Worker(result=NewMap(GOOD, bad)), 20, 5.0, log)
+        s.on_step(1, samples(1), True)
+        await _until(lambda: "tta_fallback" in log.kinds(), "the guard")
+        new = s.take_new_map(2)
+        await s.close()
+        return new, s.stats, log
+
+    new, stats, log = asyncio.run(main())
+    assert new is None and stats.fallbacks == 1 and stats.applied == 0
+    assert [f for k, f in log.events if k == "tta_fallback"][0]["reason"] == "guard"

@@ -23,6 +23,7 @@ from onboard.vision.tta_onboard import (
     HabitatTTA,
     OnboardTTA,
     make_engine,
+    new_map_of,
     report_weight,
     rescaled_scores,
 )
@@ -343,7 +344,7 @@ def test_the_habitat_fallback_maps_only_while_the_step_keeps_no_map():
     got = eng.update(samples, 120)
     alone = HabitatTTA(enc, ep.query).update(samples, 120)
     assert got is not None and alone is not None
-    np.testing.assert_array_equal(got, alone)
+    np.testing.assert_array_equal(eng.estimate, alone)  # the fallback's map is the estimate
     step, fit = eng.history[-2:]
     assert (step.source, step.reason, step.accepted) == ("step", "not_better", False)
     assert (fit.source, fit.reason, fit.accepted) == ("habitat", "accepted", True) and eng.last_scores is None
@@ -471,3 +472,67 @@ def test_warm_up_takes_a_real_step_and_leaves_the_engine_as_it_was(mode):
             np.testing.assert_array_equal(a, b)
     with pytest.raises(RuntimeError, match="before the first update"):
         warmed.warm_up(found[0])
+
+
+def test_the_union_flight_rule_flies_the_kept_map_raised_to_the_query_and_keeps_the_estimate():
+    """Issue 13 round 12 (FLIGHT_RULE "union"): an accepted map is the estimate; the planner gets
+    max(estimate, query's map) in probability space, so a habitat the query saw is never lowered.
+    Under "estimate" the planner flies the estimate itself (the same update, the same history)."""
+    ep, enc, samples = _missed_habitat_samples()
+    prior = enc.score_map(ep.query)
+    maps = {}
+    for flight in ("union", "estimate"):
+        eng = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False, flight=flight)
+        np.testing.assert_array_equal(eng.estimate, prior.planner)  # the query's until a map is kept
+        maps[flight] = (eng.update(samples, 120), eng.estimate, eng.last_scores, eng.history[-1])
+    union, union_estimate, kept, record = maps["union"]
+    flown, estimate, _, record_e = maps["estimate"]
+    assert record.reason == record_e.reason == "accepted" and record.gain == record_e.gain
+    np.testing.assert_array_equal(union_estimate, estimate)  # one estimate whatever is flown
+    np.testing.assert_array_equal(flown, estimate)  # "estimate": the planner flies it
+    np.testing.assert_array_equal(estimate, kept.planner)
+    want = ScoreMap.from_probabilities(np.maximum(kept.probabilities, prior.probabilities)).planner
+    np.testing.assert_allclose(union, want, atol=1e-12)
+
+
+def test_a_revert_flies_and_estimates_the_query_under_the_union_rule():
+    ep, enc, samples = _missed_habitat_samples()
+    prior = enc.score_map(ep.query).planner
+    eng = make_engine(enc, ep.query, mode="onboard", habitat_fallback=False)
+    assert eng.flight == "union" and eng.update(samples, 120) is not None
+    eng.min_gain, eng.revert_factor = 1e9, 1e9  # the next step fails and its kept map gives way
+    again = eng.update(samples, 140)
+    assert eng.history[-1].reason == "reverted"
+    np.testing.assert_allclose(again, prior, atol=1e-6)
+    np.testing.assert_array_equal(eng.estimate, again)
+    assert eng.update([(c, 0) for c, _ in samples], 160) is None  # no detections: nothing changes
+    np.testing.assert_array_equal(eng.estimate, again)
+
+
+def test_the_fallbacks_kept_map_is_flown_as_a_union_too():
+    ep, enc, samples = _missed_habitat_samples()
+    prior = enc.score_map(ep.query)
+    eng = make_engine(enc, ep.query, mode="onboard", habitat_fallback=True)
+    eng.min_gain = 1e9  # the step keeps nothing: the habitat fit's map is the estimate
+    got = eng.update(samples, 120)
+    assert eng.history[-1].source == "habitat" and eng.fallback.last_scores is not None
+    np.testing.assert_array_equal(eng.estimate, eng.fallback.last_scores.planner)
+    want = np.maximum(eng.fallback.last_scores.probabilities, prior.probabilities)
+    np.testing.assert_allclose(got, ScoreMap.from_probabilities(want).planner, atol=1e-12)
+    # the habitat fit lowers the empty forest the query saw: the union keeps it, so it flies another map
+    assert np.any(eng.fallback.last_scores.probabilities < prior.probabilities - 0.2)
+    assert np.abs(got - eng.estimate).max() > 0.1
+
+
+def test_new_map_of_pairs_the_flown_map_with_the_estimate(encoder):
+    ref = make_engine(encoder, QUERY, mode="reference")
+    m = np.eye(4)
+    pair = new_map_of(ref, m)
+    assert pair.flown is m and pair.estimate is m  # only the onboard mode flies another map
+    eng = make_engine(encoder, QUERY, mode="onboard", habitat_fallback=False)
+    assert new_map_of(eng, m).estimate is eng.estimate
+
+
+def test_an_unknown_flight_rule_is_one_clear_error(encoder):
+    with pytest.raises(UserError, match="flight rule 'greedy'.*union, estimate"):
+        make_engine(encoder, QUERY, mode="onboard", flight="greedy")

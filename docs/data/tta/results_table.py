@@ -15,8 +15,8 @@ def ci(e, digits=2):
 
 
 print("| run | split | B | detector | episodes | arm found % | baseline found % | found % diff [95 % CI] "
-      "| bottom 5 % diff | RMSE first -> last (arm) | RMSE last diff |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+      "| bottom 5 % diff | RMSE first -> last (arm) | RMSE last diff | flown map's RMSE last diff |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 for f in sys.argv[1:]:
     s = json.loads(Path(f).read_text())
     p, b = s["paired"], s["baseline"]
@@ -25,4 +25,5 @@ for f in sys.argv[1:]:
     who = "" if s.get("planner", "is") == "is" else f"{s['planner']}: "  # the IS rows keep their label
     print(f"| {who}{p['arm']} vs {p['baseline']} | {s['split']} | {s['budget']} | {det} | {p['episodes']} "
           f"| {s['found_pct']:.2f} | {b['found_pct']:.2f} | {ci(p['found_pct'])} | {ci(p['found_pct_bot5'])} "
-          f"| {s['rmse_first']:.3f} -> {s['rmse_last']:.3f} | {ci(p['rmse_last'], 3)} |")
+          f"| {s['rmse_first']:.3f} -> {s['rmse_last']:.3f} | {ci(p['rmse_last'], 3)} "
+          f"| {ci(p['rmse_flown_last'], 3) if 'rmse_flown_last' in p else '-'} |")

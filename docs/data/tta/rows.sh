@@ -3,6 +3,7 @@
 # the onboard default and the reference mode; files land in DIR. Called by seedNNNN/run.sh.
 #   bash docs/data/tta/rows.sh SEED DIR
 #   RL=1: also the rl planner's six rows; RL_DET=1: its two noisy-detector rows only
+#   ROWS="in384 in256 ...": these IS rows in this order (default: all six); REF=0: no reference rows
 # A row whose JSON exists is not flown again.
 set -euo pipefail
 seed=$1
@@ -19,11 +20,14 @@ args() {  # a row's split, budget and detector
     det_out384) echo --split out --budget 384 "${det[@]}" ;;
   esac
 }
-rows=(out256 in256 det_out256 out384 in384 det_out384)
+# shellcheck disable=SC2206  # ROWS's words are meant to split
+rows=(${ROWS:-out256 in256 det_out256 out384 in384 det_out384})
 # shellcheck disable=SC2046  # args' words are meant to split
 for r in "${rows[@]}"; do run "$r" $(args "$r"); done
 # the paper's procedure beside the default on the same episodes (issue 13: `--tta-mode reference`)
-for r in "${rows[@]}"; do run "ref_$r" $(args "$r") --tta-mode reference --tta-scope mlp; done
+if [ "${REF:-1}" != 0 ]; then
+  for r in "${rows[@]}"; do run "ref_$r" $(args "$r") --tta-mode reference --tta-scope mlp; done
+fi
 # the rl planner's rows (issue 13: "the same rows for the rl planner"): rl + TTA with its own no-TTA
 # rl arm on the same episodes; long (each arm 22-38 min on 2 workers), so resumable: an interrupted
 # arm resumes from its journal (F.<key>.journal.jsonl beside the JSON) on the next run
@@ -31,8 +35,9 @@ rl_rows=()
 [ -n "${RL:-}" ] && rl_rows=(in256 out256 det_out256 in384 out384 det_out384)
 [ -z "${RL:-}" ] && [ -n "${RL_DET:-}" ] && rl_rows=(det_out256 det_out384)
 for r in "${rl_rows[@]}"; do run "rl_$r" $(args "$r") --planner rl --workers 2 --resume; done
-python docs/data/tta/results_table.py "$d"/{out,in,det_out}256.json "$d"/{out,in,det_out}384.json
-python docs/data/tta/results_table.py "$d"/ref_{out,in,det_out}256.json "$d"/ref_{out,in,det_out}384.json
+table() { local f=(); for r in "${rows[@]}"; do [ -f "$d/$1$r.json" ] && f+=("$d/$1$r.json"); done; [ ${#f[@]} -eq 0 ] || python docs/data/tta/results_table.py "${f[@]}"; }
+table ""
+table ref_
 rl_files=()
 for r in "${rl_rows[@]}"; do rl_files+=("$d/rl_$r.json"); done
 [ ${#rl_files[@]} -eq 0 ] || python docs/data/tta/results_table.py "${rl_files[@]}"
