@@ -351,7 +351,7 @@ class MissionRunner:
         self.current_map = new.flown
         self.p.planner.update_map(new.flown, self.state)
         self.map_versions.append(self.state.steps_taken)
-        estimate = None if new.estimate is new.flown else new.estimate
+        estimate = None if np.array_equal(new.estimate, new.flown) else new.estimate  # a file only if another
         self.publish(MapApplied(self.state.steps_taken, new.flown, estimate))
 
     async def _react(self, reason: Reason, detail: str) -> None:
