@@ -3,7 +3,8 @@
 # the onboard default and the reference mode; files land in DIR. Called by seedNNNN/run.sh.
 #   bash docs/data/tta/rows.sh SEED DIR
 #   RL=1: also the rl planner's six rows; RL_DET=1: its two noisy-detector rows only
-#   ROWS="in384 in256 ...": these IS rows in this order (default: all six); REF=0: no reference rows
+#   ROWS="in384 in256 ...": these IS rows in this order (default: all six); REF=0: no reference rows;
+#   RL_ROWS="in384 ...": with RL=1, these rl rows in this order
 # A row whose JSON exists is not flown again.
 set -euo pipefail
 seed=$1
@@ -32,7 +33,8 @@ fi
 # rl arm on the same episodes; long (each arm 22-38 min on 2 workers), so resumable: an interrupted
 # arm resumes from its journal (F.<key>.journal.jsonl beside the JSON) on the next run
 rl_rows=()
-[ -n "${RL:-}" ] && rl_rows=(in256 out256 det_out256 in384 out384 det_out384)
+# shellcheck disable=SC2206  # RL_ROWS's words are meant to split
+[ -n "${RL:-}" ] && rl_rows=(${RL_ROWS:-in256 out256 det_out256 in384 out384 det_out384})
 [ -z "${RL:-}" ] && [ -n "${RL_DET:-}" ] && rl_rows=(det_out256 det_out384)
 for r in "${rl_rows[@]}"; do run "rl_$r" $(args "$r") --planner rl --workers 2 --resume; done
 table() { local f=(); for r in "${rows[@]}"; do [ -f "$d/$1$r.json" ] && f+=("$d/$1$r.json"); done; [ ${#f[@]} -eq 0 ] || python docs/data/tta/results_table.py "${f[@]}"; }
