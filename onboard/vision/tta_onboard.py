@@ -347,13 +347,9 @@ class OnboardTTA:
         record = self.history[-1]
         if record.reason != "accepted":
             return None
-        return (
-            self.last_scores
-            if record.source == "step"
-            else self.fallback.last_scores
-            if self.fallback
-            else None
-        )
+        if record.source == "step":
+            return self.last_scores
+        return self.fallback.last_scores if self.fallback is not None else None
 
     def _step_update(self, samples: Sequence[Sample], step: int) -> np.ndarray | None:
         idx, counts = sample_indices(samples, self.grid)
