@@ -164,17 +164,24 @@ def test_a_bad_or_failing_update_falls_back_and_the_map_stays(result, error, rea
     assert detail  # the log says why
 
 
-def test_a_rejected_update_keeps_the_map_and_is_not_a_fallback():
+def _one_update(result, event: str):
+    """An update that returns `result`, submitted at step 1 and taken at step 2 once `event` is
+    logged: (the map handed out, the stats, the log)."""
+
     async def main():
-        log, worker = Log(), Worker(result=None)
-        s = TTAScheduler(worker, 20, 5.0, log)
+        log = Log()
+        s = TTAScheduler(Worker(result=result), 20, 5.0, log)
         s.on_step(1, samples(1), True)
-        await _until(lambda: "tta_rejected" in log.kinds(), "the rejection")
+        await _until(lambda: event in log.kinds(), event)
         new = s.take_new_map(2)
         await s.close()
-        return new, s.stats
+        return new, s.stats, log
 
-    new, stats = asyncio.run(main())
+    return asyncio.run(main())
+
+
+def test_a_rejected_update_keeps_the_map_and_is_not_a_fallback():
+    new, stats, _ = _one_update(None, "tta_rejected")
     assert new is None and stats.rejected == 1 and stats.fallbacks == 0 and stats.completed == 1
 
 
@@ -266,16 +273,7 @@ def test_a_revert_is_logged_and_its_map_applied():
 
     query_map = np.random.default_rng(0).uniform(0.05, 0.95, size=(24, 24))
 
-    async def main():
-        log = Log()
-        s = TTAScheduler(Worker(result=Reverted(query_map, {"gain_nats": 0.4})), 20, 5.0, log)
-        s.on_step(1, samples(1), True)
-        await _until(lambda: "tta_completed" in log.kinds(), "the reverted map")
-        applied = s.take_new_map(2)
-        await s.close()
-        return log, s.stats, applied
-
-    log, stats, applied = asyncio.run(main())
+    applied, stats, log = _one_update(Reverted(query_map, {"gain_nats": 0.4}), "tta_completed")
     event = [f for k, f in log.events if k == "tta_reverted"][0]
     assert event["gain_nats"] == 0.4 and stats.reverted == 1 and stats.rejected == 0
     assert applied is not None and np.array_equal(applied.flown, query_map)
@@ -288,17 +286,7 @@ def test_a_map_pair_hands_out_both_maps_copied():
     from onboard.core.scoremap import NewMap
 
     estimate = GOOD * 0.5
-
-    async def main():
-        log = Log()
-        s = TTAScheduler(Worker(result=NewMap(GOOD, estimate)), 20, 5.0, log)
-        s.on_step(1, samples(1), True)
-        await _until(lambda: "tta_completed" in log.kinds(), "the update")
-        new = s.take_new_map(2)
-        await s.close()
-        return new
-
-    new = asyncio.run(main())
+    new, _, _ = _one_update(NewMap(GOOD, estimate), "tta_completed")
     assert new is not None and new.flown is not GOOD and new.estimate is not estimate
     np.testing.assert_array_equal(new.flown, GOOD)
     np.testing.assert_array_equal(new.estimate, estimate)
@@ -310,16 +298,6 @@ def test_a_map_pair_with_a_bad_estimate_fails_the_guard():
 
     bad = GOOD.copy()
     bad[3, 4] = np.nan
-
-    async def main():
-        log = Log()
-        s = TTAScheduler(Worker(result=NewMap(GOOD, bad)), 20, 5.0, log)
-        s.on_step(1, samples(1), True)
-        await _until(lambda: "tta_fallback" in log.kinds(), "the guard")
-        new = s.take_new_map(2)
-        await s.close()
-        return new, s.stats, log
-
-    new, stats, log = asyncio.run(main())
+    new, stats, log = _one_update(NewMap(GOOD, bad), "tta_fallback")
     assert new is None and stats.fallbacks == 1 and stats.applied == 0
     assert [f for k, f in log.events if k == "tta_fallback"][0]["reason"] == "guard"
