@@ -74,9 +74,19 @@ class Journal:
         """Start appending (fresh: a new journal, replacing any old one)."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         new = fresh or not self.path.exists()
+        if not new:
+            self._drop_torn_tail()
         self._file = self.path.open("w" if new else "a")
         if new:
             self._write({"format": FORMAT, "options": self.options})
+
+    def _drop_torn_tail(self) -> None:
+        """Cut a last line a kill left without its newline, so the next record starts a line of
+        its own (appended to the torn line, it would make a broken line inside the journal)."""
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            with self.path.open("r+b") as f:
+                f.truncate(data.rfind(b"\n") + 1)
 
     def record(self, index: int, metrics: EpisodeMetrics) -> None:
         self._write({"index": int(index), "metrics": dataclasses.asdict(metrics)})

@@ -56,16 +56,30 @@ def test_an_interrupted_bench_resumes_where_it_stopped_with_the_same_figures(tmp
     err = capsys.readouterr().err.strip()
     assert "--resume" in err and len(err.splitlines()) == 1
 
-    # A kill mid-write leaves a torn last line: that episode is flown again.
+    # A kill mid-write leaves a torn last line: that episode is flown again, and a second
+    # interruption after it still leaves a journal that resumes (the torn line was cut, not
+    # continued by the next record).
     with journal.open("a") as f:
         f.write('{"index": 3, "metr')
     flown.clear()
+
+    def interrupted_again(ep, opts):
+        if ep.index == 4:
+            raise KeyboardInterrupt
+        flown.append(ep.index)
+        return real(ep, opts)
+
+    monkeypatch.setattr(bench_cli, "run_one", interrupted_again)
+    assert main([*ARGV, "--json", str(tmp_path / "cut.json"), "--resume"]) == 130
+    assert flown == [3]
+    assert len(journal.read_text().splitlines()) == 1 + 4
+    flown.clear()
     monkeypatch.setattr(bench_cli, "run_one", lambda ep, opts: (flown.append(ep.index), real(ep, opts))[1])
     assert main([*ARGV, "--json", str(tmp_path / "cut.json"), "--resume"]) == 0
-    assert flown == [3, 4, 5]
+    assert flown == [4, 5]
     assert (tmp_path / "cut.csv").read_text() == (tmp_path / "whole.csv").read_text()
     whole, cut = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("whole", "cut"))
-    assert cut.pop("resumed_episodes") == 3 and whole.pop("resumed_episodes") == 0
+    assert cut.pop("resumed_episodes") == 4 and whole.pop("resumed_episodes") == 0
     cut.pop("wall_s"), whole.pop("wall_s")
     assert cut == whole
     assert _journals(tmp_path, "cut") == []
