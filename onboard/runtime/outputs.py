@@ -1,5 +1,6 @@
 """Mission outputs: summary.json, the map at start and end (PNG), the map over the mission (GIF)
-and GeoJSON of the search area, geofence, track and detections.
+and GeoJSON of the search area, geofence, track and detections; where the planner's last map is
+not TTA's estimate (the union flight rule), the estimate at the end too (estimate_end.png).
 
 Drawing uses OpenCV (onboard.runtime.map_render: header, legend); the GIF is assembled with
 Pillow. The one input is the mission's frozen record (onboard.runtime.records.MissionResult:
@@ -53,6 +54,13 @@ def _load_map(run: RunDir, version: int) -> np.ndarray:
     return np.asarray(np.load(run.map_file(version)), dtype=np.float64)
 
 
+def _load_estimate(run: RunDir, version: int) -> np.ndarray:
+    """TTA's estimate behind map `version`: its estimate file where the planner flew another map
+    (the union flight rule), else the map flown itself - the map the bench's RMSE columns score."""
+    path = run.estimate_file(version)
+    return np.asarray(np.load(path), dtype=np.float64) if path.exists() else _load_map(run, version)
+
+
 def gt_metrics(r: MissionResult) -> tuple[dict[str, Any], EpisodeState | None]:
     """Bench figures for the flown trajectory. Targets found need ground truth (simulation)."""
     traj = list(r.trajectory)
@@ -68,6 +76,7 @@ def gt_metrics(r: MissionResult) -> tuple[dict[str, Any], EpisodeState | None]:
                 "rmse_first": None,
                 "rmse_mid": None,
                 "rmse_last": None,
+                "rmse_flown_last": None,
             }
         )
         return figures, None
@@ -78,17 +87,22 @@ def gt_metrics(r: MissionResult) -> tuple[dict[str, Any], EpisodeState | None]:
         for cell in traj[1:]:
             state.step(cell)
         m = episode_metrics(state, initial_map=initial)
-        if r.gt_map is not None:
+        figures["rmse_flown_last"] = None
+        if r.gt_map is not None:  # as the bench: rmse_* score the estimate, rmse_flown_last the map flown
             mid = min(r.budget // 2, len(traj) - 1)
             for key, step in (("first", 0), ("mid", mid), ("last", len(traj) - 1)):
                 version = map_at(list(r.map_versions), step)
-                setattr(m, f"rmse_{key}", rmse(_load_map(r.run_dir, version), r.gt_map))
+                setattr(m, f"rmse_{key}", rmse(_load_estimate(r.run_dir, version), r.gt_map))
+            last = map_at(list(r.map_versions), len(traj) - 1)
+            figures["rmse_flown_last"] = rmse(_load_map(r.run_dir, last), r.gt_map)
         if len(state.targets):
-            figures = aggregate([m])
+            figures.update(aggregate([m]))
         else:
             figures.update({k: v for k, v in aggregate([m]).items() if not k.startswith("found_pct")})
     else:
-        figures.update({"episodes": 1, "rmse_first": None, "rmse_mid": None, "rmse_last": None})
+        figures.update(
+            {"episodes": 1, "rmse_first": None, "rmse_mid": None, "rmse_last": None, "rmse_flown_last": None}
+        )
     figures["steps_to_first_mean"] = steps_to_first(list(r.counts))  # from the measurements, not the truth
     figures["explored_pct"] = 100.0 * explored_fraction(traj, r.grid.n)  # the bench's definition
     return figures, state
@@ -129,7 +143,7 @@ def mission_summary(r: MissionResult) -> dict[str, Any]:
         "found_pct": figures.get("found_pct"),
         "steps_to_first_target": figures.get("steps_to_first_mean"),
         "explored_pct": figures.get("explored_pct"),
-        **{k: figures.get(k) for k in ("rmse_first", "rmse_mid", "rmse_last")},
+        **{k: figures.get(k) for k in ("rmse_first", "rmse_mid", "rmse_last", "rmse_flown_last")},
         "flight_time_s": round(r.flight_time_s, 2),
         "distance_m": round(r.distance_m, 1),
         "min_battery_pct": r.min_battery_pct,
@@ -159,9 +173,14 @@ def frame_renderer(r: MissionResult) -> FrameRenderer:
 
 
 def render_frame(
-    r: MissionResult, step: int, gt_found: set[int] | None = None, renderer: FrameRenderer | None = None
+    r: MissionResult,
+    step: int,
+    gt_found: set[int] | None = None,
+    renderer: FrameRenderer | None = None,
+    estimate: bool = False,
 ) -> np.ndarray:
-    """RGB image of the map in use at `step`, the track so far, detections so far, with header and legend."""
+    """RGB image of the map in use at `step`, the track so far, detections so far, with header and
+    legend; `estimate`: TTA's estimate behind that map instead of the map flown."""
     renderer = renderer or frame_renderer(r)
     versions = list(r.map_versions)
     version = map_at(versions, step)
@@ -180,12 +199,13 @@ def render_frame(
     info = FrameInfo(
         step=step,
         budget=r.budget,
-        map_words=map_version_words(versions, version),
+        map_words=map_version_words(versions, version) + (" - TTA's estimate" if estimate else ""),
         track_px=track,
         detections_px=detections,
         targets_px=targets,
     )
-    return renderer.frame(_load_map(r.run_dir, version), info)
+    score_map = (_load_estimate if estimate else _load_map)(r.run_dir, version)
+    return renderer.frame(score_map, info)
 
 
 def gif_steps(last: int, versions: list[int]) -> list[int]:
@@ -239,6 +259,10 @@ def write_outputs(r: MissionResult, summary: dict[str, Any]) -> dict[str, Path]:
     for key, step in (("map_start", 0), ("map_end", last)):
         frame = render_frame(r, step, found_at(step), renderer)
         cv2.imwrite(str(paths[key]), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    if run.estimate_file(map_at(list(r.map_versions), last)).exists():  # the planner flew another map
+        paths["estimate_end"] = run.estimate_end
+        frame = render_frame(r, last, found_at(last), renderer, estimate=True)
+        cv2.imwrite(str(run.estimate_end), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     frames = [render_frame(r, s, found_at(s), renderer) for s in gif_steps(last, list(r.map_versions))]
     write_gif(frames, paths["gif"])
     paths["geojson"].write_text(json.dumps(geojson(r)))

@@ -8,6 +8,7 @@ runs/demo/
   maps/estimate_NNNN.npy  TTA's estimate behind map_NNNN where the planner flies another map
                     (the onboard mode's union flight rule: max(estimate, query's map))
   summary.json, map_start.png, map_end.png, mission.gif, mission.geojson   (written at the end)
+  estimate_end.png  TTA's estimate at the end, where the planner's last map is another (at the end)
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ class RunDir:
     def summary(self) -> Path:
         return self.root / "summary.json"
 
+    @property
+    def estimate_end(self) -> Path:
+        return self.root / "estimate_end.png"
+
     def outputs(self) -> dict[str, Path]:
         """The drawn outputs of a mission that measured at least once."""
         r = self.root
@@ -68,7 +73,8 @@ class RunDir:
 
     def clear(self) -> None:
         """Remove a previous mission's files (the caller decided that is wanted: --fresh)."""
-        for path in (self.events, self.checkpoint, self.track, self.summary, *self.outputs().values()):
+        drawn = (*self.outputs().values(), self.estimate_end)
+        for path in (self.events, self.checkpoint, self.track, self.summary, *drawn):
             path.unlink(missing_ok=True)
         shutil.rmtree(self.maps, ignore_errors=True)
 

@@ -83,6 +83,7 @@ def test_summary_states_what_the_record_holds(tmp_path):
     assert s["found_pct"] == 50.0 and s["bench"]["found_pct"] == 50.0  # the seen target of two
     assert s["steps_to_first_target"] == 3  # counts: first positive at index 3
     assert (s["rmse_first"], s["rmse_mid"], s["rmse_last"]) == (1.0, 0.5, 0.5)  # maps 0, 2, 2 against ones
+    assert s["rmse_flown_last"] == 0.5  # no estimate files: the map flown is the estimate
     assert (s["flight_time_s"], s["distance_m"], s["min_battery_pct"]) == (123.46, 456.8, 71.25)
     assert (s["tta_submitted"], s["tta_updates_applied"], s["tta_fallbacks"]) == (2, 1, 1)
     assert "staleness_steps" not in s  # the list stays in the checkpoint
@@ -142,6 +143,35 @@ def test_the_pngs_and_the_gif_are_the_frames_of_the_record(tmp_path):
     with Image.open(paths["gif"]) as gif:
         frames = list(ImageSequence.Iterator(gif))
         assert len(frames) == len(gif_steps(4, [0, 2])) == 5
+
+
+def test_where_the_planner_flew_another_map_the_rmses_read_the_estimate_and_it_is_drawn(tmp_path):
+    """The union flight rule: map_0002.npy is the map flown, estimate_0002.npy TTA's estimate
+    behind it. As in the bench, rmse_* score the estimate and rmse_flown_last the map flown;
+    estimate_end.png draws the estimate where map_end.png draws the map flown."""
+    r = result(tmp_path)
+    MapFiles(r.run_dir)(MapApplied(2, np.full((24, 24), 0.5), estimate=np.full((24, 24), 0.25)))
+    s = mission_summary(r)
+    assert (s["rmse_first"], s["rmse_mid"], s["rmse_last"]) == (1.0, 0.75, 0.75)  # estimates vs ones
+    assert s["rmse_flown_last"] == 0.5 and s["bench"]["rmse_last"] == 0.75
+    paths = write_outputs(r, s)
+    assert paths["estimate_end"] == r.run_dir.estimate_end
+    drawn = cv2.cvtColor(cv2.imread(str(paths["estimate_end"])), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(drawn, render_frame(r, 4, {0}, estimate=True))
+    end = cv2.cvtColor(cv2.imread(str(paths["map_end"])), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(end, render_frame(r, 4, {0}))  # map_end still draws the map flown
+    assert (drawn[HEADER_PX:] != end[HEADER_PX:]).any()
+    np.testing.assert_array_equal(  # at step 0 there is no estimate file: the map itself
+        render_frame(r, 0, set(), estimate=True)[HEADER_PX:], render_frame(r, 0, set())[HEADER_PX:]
+    )
+    r.run_dir.clear()
+    assert not r.run_dir.estimate_end.exists()
+
+
+def test_without_an_estimate_file_no_estimate_picture_is_written(tmp_path):
+    r = result(tmp_path)
+    paths = write_outputs(r, mission_summary(r))
+    assert "estimate_end" not in paths and not r.run_dir.estimate_end.exists()
 
 
 def test_a_record_without_a_measurement_writes_only_the_summary(tmp_path):
