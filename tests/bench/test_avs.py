@@ -116,6 +116,14 @@ def test_path_free_bound_visits_the_top_cells():
         (["--budget", "-3"], "positive"),
         (["--planner", "is"], "needs a score map"),
         (["--suite", "avs-gt", "--split", "val_in"], "has splits"),
+        (
+            ["--suite", "synth", "--tta", "--tta-mode", "reference", "--tta-flight", "estimate"],
+            "flies its own map",
+        ),
+        (
+            ["--suite", "synth", "--tta", "--tta-mode", "habitat", "--tta-flight", "union"],
+            "flies its own map",
+        ),
     ],
 )
 def test_bench_bad_options(capsys, argv, msg):

@@ -113,12 +113,33 @@ def test_cli_baseline_flies_both_arms_on_the_same_episodes(tmp_path, capsys):
     p = summary["paired"]
     assert p["episodes"] == 4 and p["arm"] == "TTA onboard (mlp)" and p["baseline"] == "no TTA"
     assert summary["baseline"]["tta"] is False and summary["tta"] is True
+    assert summary["tta_flight"] == "union" and "tta_flight" not in summary["baseline"]
     arm_rows = (tmp_path / "b.csv").read_text().splitlines()
     base_rows = (tmp_path / "b.baseline.csv").read_text().splitlines()
     assert len(arm_rows) == len(base_rows) == 5 and arm_rows[0] == base_rows[0]
     expected = summary["found_pct"] - summary["baseline"]["found_pct"]
     assert math.isclose(p["found_pct"]["mean"], expected, abs_tol=1e-9)
     assert "paired: TTA onboard (mlp) - no TTA, 4 episodes" in capsys.readouterr().out
+
+
+def test_cli_tta_flight_estimate_flies_the_estimate(tmp_path):
+    """--tta-flight estimate: the planner flies the adapted map, so the map flown at the end is the
+    estimate the RMSE columns score; under the default union rule it is another map (episode 0 of
+    world seed 7000, out, B = 256 keeps an update whose union differs). The summary names the rule."""
+    import csv
+
+    argv = ["bench", "--suite", "synth", "--split", "out", "--planner", "is", "--budget", "256"]
+    argv += ["--seed", "7000", "--episodes", "1", "--workers", "1", "--tta", "--quiet"]
+    figures = {}
+    for rule in ("union", "estimate"):
+        out = tmp_path / f"{rule}.json"
+        assert main([*argv, "--tta-flight", rule, "--json", str(out)]) == 0
+        assert json.loads(out.read_text())["tta_flight"] == rule
+        with (tmp_path / f"{rule}.csv").open() as f:
+            (row,) = csv.DictReader(f)
+        figures[rule] = float(row["rmse_last"]), float(row["rmse_flown_last"])
+    assert figures["estimate"][0] == figures["estimate"][1]
+    assert figures["union"][0] != figures["union"][1]
 
 
 def test_cli_baseline_equal_to_the_run_is_refused(capsys):
