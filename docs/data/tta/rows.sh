@@ -30,7 +30,8 @@ if [ "${REF:-1}" != 0 ]; then
   for r in "${rows[@]}"; do run "ref_$r" $(args "$r") --tta-mode reference --tta-scope mlp; done
 fi
 # the rl planner's rows (issue 13: "the same rows for the rl planner"): rl + TTA with its own no-TTA
-# rl arm on the same episodes; long (each arm 22-38 min on 2 workers), so resumable: an interrupted
+# rl arm on the same episodes; long (on 2 workers an arm took 22-75 min on seeds 5000-6000 and
+# 1.5-2 h on seed 7000), so resumable: an interrupted
 # arm resumes from its journal (F.<key>.journal.jsonl beside the JSON) on the next run
 rl_rows=()
 # shellcheck disable=SC2206  # RL_ROWS's words are meant to split
