@@ -308,10 +308,6 @@ def _fmt(v: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.tta_flight is not None and args.tta_mode != "onboard":
-        raise UserError(
-            f"--tta-flight is the onboard mode's flight rule; --tta-mode {args.tta_mode} flies its own map"
-        )
     split = args.split or (SUITES[args.suite]["default_split"] if args.suite in SUITES else "")
     opts = BenchOptions(
         suite=args.suite,

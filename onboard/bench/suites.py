@@ -19,6 +19,7 @@ from onboard.bench.avs import (
 )
 from onboard.bench.episode_runner import run_episode
 from onboard.core.metrics import EpisodeMetrics
+from onboard.core.sppp import DEFAULT_TTA_MODE
 from onboard.errors import UserError
 from onboard.planners import PLANNERS, make_planner
 
@@ -77,6 +78,11 @@ def validate(opts: BenchOptions) -> None:
         raise UserError(f"--sensor-border must be 0..11 px, got {opts.sensor_border}")
     if opts.tta and opts.suite != "synth":
         raise UserError("--tta needs a model and its inputs: only --suite synth supports it")
+    mode = opts.extra.get("tta_mode", DEFAULT_TTA_MODE)
+    if "tta_flight" in opts.extra and mode != "onboard":
+        raise UserError(
+            f"--tta-flight is the onboard mode's flight rule; --tta-mode {mode} flies its own map"
+        )
 
 
 def episodes(opts: BenchOptions) -> list[Episode] | list[SynthJob]:
