@@ -325,6 +325,12 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
         scenario=scenario,
         source=None,
     )
+    tta = s.data.get("tta")
+    if isinstance(tta, dict) and tta.get("flight") is not None and cfg.tta.mode != "onboard":
+        raise s.error(
+            "tta.flight",
+            f"is the onboard mode's flight rule; tta.mode {cfg.tta.mode} flies its own map (remove the key)",
+        )
     if cfg.flight.altitude_m > cfg.safety.max_altitude_m:
         limit, got = cfg.safety.max_altitude_m, cfg.flight.altitude_m
         raise s.error("flight.altitude_m", f"must be <= safety.max_altitude_m ({limit:g}), got {got:g}")

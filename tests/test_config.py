@@ -238,6 +238,21 @@ def test_integer_kinds_choices_and_checks_from_metadata(path, key, value, messag
     assert str(info.value).startswith(f"m.yaml: {message}") and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize("mode", [m for m in TTA_MODES if m != "onboard"])
+def test_a_flight_rule_with_a_mode_that_flies_its_own_map_is_refused(mode):
+    data = {**MINIMAL, "tta": {"mode": mode, "flight": "estimate"}}
+    with pytest.raises(ConfigError) as info:
+        parse_mission(data, "m.yaml", Path("."))
+    assert str(info.value) == (
+        f"m.yaml: tta.flight: is the onboard mode's flight rule; tta.mode {mode} flies its own map (remove the key)"
+    )
+    assert parse_mission({**MINIMAL, "tta": {"mode": mode}}, "m.yaml", Path(".")).tta.mode == mode
+    onboard = parse_mission(
+        {**MINIMAL, "tta": {"mode": "onboard", "flight": "estimate"}}, "m.yaml", Path(".")
+    )
+    assert onboard.tta.flight == "estimate"
+
+
 def test_planner_choices_are_the_planner_registry():
     from onboard.planners import PLANNERS
 
