@@ -325,10 +325,10 @@ def parse_mission(data: Any, where: str, base: Path) -> MissionConfig:
         scenario=scenario,
         source=None,
     )
-    tta = s.data.get("tta")
-    if isinstance(tta, dict) and tta.get("flight") is not None and cfg.tta.mode != "onboard":
-        raise s.error(
-            "tta.flight",
+    tta = s.sub("tta")
+    if tta.has("flight") and cfg.tta.mode != "onboard":
+        raise tta.error(
+            "flight",
             f"is the onboard mode's flight rule; tta.mode {cfg.tta.mode} flies its own map (remove the key)",
         )
     if cfg.flight.altitude_m > cfg.safety.max_altitude_m:
